@@ -1,0 +1,203 @@
+"""Camera model: intrinsics, pose and projection (OpenCV convention, DESIGN.md section 2).
+
+Frames
+------
+World: x, y horizontal, z up. Camera: X_c = image right, Y_c = image down,
+Z_c = optical axis. A level camera with yaw ``phi`` looks straight up with
+X_c = (cos phi, sin phi, 0), Y_c = (-sin phi, cos phi, 0), Z_c = (0, 0, 1).
+
+Tilt composes on top of yaw::
+
+    R_world_from_camera = Rz(yaw) @ Rx(roll) @ Ry(pitch)
+
+so that roll turns the camera about its own X_c axis and pitch about its Y_c
+axis, and the direction of gravity seen by the camera (``R.T @ [0, 0, -1]``)
+depends on roll and pitch only: an IMU's roll and pitch de-rotate the rays
+without knowing the yaw.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation about x by ``a`` radians."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation about y by ``a`` radians."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation about z by ``a`` radians."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def tilt_matrix(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """The tilt part of the pose, ``Rx(roll) @ Ry(pitch)``."""
+    return rot_x(roll_rad) @ rot_y(pitch_rad)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Camera pose in the world frame.
+
+    Parameters
+    ----------
+    position_m : (3,) array
+        Camera centre (m).
+    yaw_rad : float
+        Rotation about +z, counter-clockwise from world +x to X_c (rad).
+    roll_rad, pitch_rad : float
+        Tilt about the camera's X_c and Y_c axes (rad); zero for a level camera.
+    """
+
+    position_m: np.ndarray
+    yaw_rad: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+
+    def __post_init__(self):
+        p = np.asarray(self.position_m, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"pose position must be finite, got {p}")
+        for name in ("yaw_rad", "roll_rad", "pitch_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"pose {name} must be finite")
+        object.__setattr__(self, "position_m", p)
+
+    @classmethod
+    def from_degrees(cls, x: float, y: float, z: float, yaw_deg: float,
+                     roll_deg: float = 0.0, pitch_deg: float = 0.0) -> "Pose":
+        """Build a pose from metres and degrees (the units of the CLI and configs)."""
+        return cls(np.array([x, y, z], float), math.radians(yaw_deg),
+                   math.radians(roll_deg), math.radians(pitch_deg))
+
+    @property
+    def R_world_from_camera(self) -> np.ndarray:
+        """3x3 rotation whose columns are X_c, Y_c, Z_c in world coordinates."""
+        return rot_z(self.yaw_rad) @ tilt_matrix(self.roll_rad, self.pitch_rad)
+
+    @property
+    def yaw_deg(self) -> float:
+        return math.degrees(self.yaw_rad)
+
+    @property
+    def roll_deg(self) -> float:
+        return math.degrees(self.roll_rad)
+
+    @property
+    def pitch_deg(self) -> float:
+        return math.degrees(self.pitch_rad)
+
+    def rvec_tvec(self) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV extrinsics (world -> camera) as ``(rvec, tvec)``."""
+        R_cw = self.R_world_from_camera.T
+        rvec, _ = cv2.Rodrigues(R_cw)
+        tvec = -R_cw @ self.position_m
+        return rvec.reshape(3), tvec.reshape(3)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera with Brown-Conrady distortion and a rolling shutter.
+
+    Parameters
+    ----------
+    width, height : int
+        Sensor size (px).
+    fx, fy : float
+        Focal lengths (px).
+    cx, cy : float
+        Principal point (px), OpenCV convention (pixel (0,0) centred at (0,0)).
+    dist : (5,) array
+        Distortion (k1, k2, p1, p2, k3), as ``cv2.projectPoints`` takes it.
+    exposure_s : float
+        Exposure time of each row (s).
+    row_time_s : float
+        Delay between the starts of consecutive rows (s).
+    frame_start_s : float
+        Start of row 0's exposure (s).
+    rolling_axis : {"rows", "columns"}
+        Readout direction: "rows" means row r starts at ``frame_start + r * row_time``.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    exposure_s: float = 5e-5
+    row_time_s: float = 2e-5
+    frame_start_s: float = 0.0
+    rolling_axis: str = "rows"
+
+    def __post_init__(self):
+        object.__setattr__(self, "dist", np.asarray(self.dist, float).reshape(5))
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 intrinsic matrix (px)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist != 0.0))
+
+    @property
+    def n_lines(self) -> int:
+        """Number of readout lines along the rolling axis."""
+        return self.height if self.rolling_axis == "rows" else self.width
+
+    def line_start_times(self) -> np.ndarray:
+        """Start of the exposure of each readout line (s)."""
+        return self.frame_start_s + np.arange(self.n_lines) * self.row_time_s
+
+    def replace(self, **kw) -> "Camera":
+        """A copy with some fields changed."""
+        from dataclasses import replace
+        return replace(self, **kw)
+
+    def project(self, points_world: np.ndarray, pose: Pose) -> np.ndarray:
+        """Project world points to pixels with ``cv2.projectPoints``.
+
+        Parameters
+        ----------
+        points_world : (N, 3) array
+            Points (m).
+        pose : Pose
+            Camera pose.
+
+        Returns
+        -------
+        (N, 2) array
+            Pixel coordinates (u, v) (px).
+        """
+        pts = np.asarray(points_world, float).reshape(-1, 3)
+        rvec, tvec = pose.rvec_tvec()
+        uv, _ = cv2.projectPoints(pts, rvec, tvec, self.K, self.dist)
+        return uv.reshape(-1, 2)
+
+    def to_camera(self, points_world: np.ndarray, pose: Pose) -> np.ndarray:
+        """World points in camera coordinates (m), (N, 3)."""
+        pts = np.asarray(points_world, float).reshape(-1, 3)
+        return (pts - pose.position_m) @ pose.R_world_from_camera
+
+    def normalized(self, pixels: np.ndarray) -> np.ndarray:
+        """Undistorted normalised image coordinates (x_n, y_n) of pixels, (N, 2)."""
+        px = np.asarray(pixels, float).reshape(-1, 1, 2)
+        if self.has_distortion:
+            return cv2.undistortPoints(px, self.K, self.dist).reshape(-1, 2)
+        q = px.reshape(-1, 2)
+        return np.stack([(q[:, 0] - self.cx) / self.fx, (q[:, 1] - self.cy) / self.fy], axis=1)

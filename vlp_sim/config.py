@@ -1,0 +1,245 @@
+"""Reading and validating TOML configuration.
+
+Every configuration file (scenes, LED profiles, experiments) goes through the
+helpers here so that any mistake is reported the same way: one line naming the
+file, the dotted key and what was expected.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised only on Python 3.10
+    import tomli as tomllib
+
+
+class VlpSimError(Exception):
+    """Base class of every error vlp_sim reports to a user (one line, no traceback)."""
+
+
+class ConfigError(VlpSimError):
+    """A configuration file is malformed or physically impossible.
+
+    Parameters
+    ----------
+    path : str or Path
+        File the problem is in.
+    key : str
+        Dotted key of the offending value (empty for the whole file).
+    message : str
+        What was expected.
+    """
+
+    def __init__(self, path: str | Path, key: str, message: str):
+        self.path = str(path)
+        self.key = key
+        self.message = message
+        where = f"{self.path}: {key}: " if key else f"{self.path}: "
+        super().__init__(where + message)
+
+
+def load_toml(path: str | Path) -> dict:
+    """Parse a TOML file, turning every failure into a :class:`ConfigError`."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(p, "", "file not found")
+    if not p.is_file():
+        raise ConfigError(p, "", "is not a file")
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(p, "", f"malformed TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(p, "", f"cannot be read: {exc}") from None
+
+
+_MISSING = object()
+
+
+class Section:
+    """A typed, path-aware view of one table of a TOML document.
+
+    Each getter records the key it read; :meth:`finish` then rejects unknown keys
+    with a did-you-mean suggestion.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed table.
+    path : Path
+        File the table came from (for messages).
+    prefix : str
+        Dotted key of this table inside the file ("" for the root).
+    """
+
+    def __init__(self, data: Any, path: str | Path, prefix: str = ""):
+        self.path = Path(path)
+        self.prefix = prefix
+        if not isinstance(data, dict):
+            raise ConfigError(self.path, prefix or "<root>", f"expected a table, got {_tname(data)}")
+        self.data = data
+        self._seen: set[str] = set()
+
+    # -- plumbing ---------------------------------------------------------------
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def error(self, name: str, message: str) -> ConfigError:
+        return ConfigError(self.path, self.key(name), message)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def _raw(self, name: str, default: Any) -> Any:
+        self._seen.add(name)
+        if name in self.data:
+            return self.data[name]
+        if default is _MISSING:
+            raise self.error(name, "missing required key")
+        return default
+
+    def finish(self) -> None:
+        """Reject keys that no getter asked for."""
+        unknown = [k for k in self.data if k not in self._seen]
+        if unknown:
+            k = unknown[0]
+            close = difflib.get_close_matches(k, list(self._seen), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            known = ", ".join(sorted(self._seen))
+            raise self.error(k, f"unknown key{hint}; known keys here: {known}")
+
+    # -- typed getters ----------------------------------------------------------
+    def section(self, name: str, optional: bool = False) -> "Section":
+        raw = self._raw(name, {} if optional else _MISSING)
+        return Section(raw, self.path, self.key(name))
+
+    def sections(self, name: str, optional: bool = False) -> list["Section"]:
+        raw = self._raw(name, [] if optional else _MISSING)
+        if not isinstance(raw, list):
+            raise self.error(name, f"expected an array of tables ([[{name}]]), got {_tname(raw)}")
+        return [Section(item, self.path, f"{self.key(name)}[{i}]") for i, item in enumerate(raw)]
+
+    def number(self, name: str, default: Any = _MISSING, *, min: float | None = None,
+               max: float | None = None, min_exclusive: bool = False,
+               max_exclusive: bool = False) -> float:
+        v = self._raw(name, default)
+        if v is None:
+            return v
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.error(name, f"expected a number, got {_tname(v)} {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.error(name, f"expected a finite number, got {v}")
+        _check_range(self, name, v, min, max, min_exclusive, max_exclusive)
+        return v
+
+    def integer(self, name: str, default: Any = _MISSING, *, min: int | None = None,
+                max: int | None = None) -> int:
+        v = self._raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(name, f"expected an integer, got {_tname(v)} {v!r}")
+        _check_range(self, name, v, min, max, False, False)
+        return int(v)
+
+    def boolean(self, name: str, default: Any = _MISSING) -> bool:
+        v = self._raw(name, default)
+        if not isinstance(v, bool):
+            raise self.error(name, f"expected true or false, got {_tname(v)} {v!r}")
+        return v
+
+    def string(self, name: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None) -> str:
+        v = self._raw(name, default)
+        if v is None:
+            return v
+        if not isinstance(v, str):
+            raise self.error(name, f"expected a string, got {_tname(v)} {v!r}")
+        if choices is not None:
+            choices = list(choices)
+            if v not in choices:
+                close = difflib.get_close_matches(v, choices, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise self.error(name, f"expected one of {', '.join(choices)}, got {v!r}{hint}")
+        return v
+
+    def vector(self, name: str, length: int | None = None, default: Any = _MISSING, *,
+               min: float | None = None, max: float | None = None) -> list[float]:
+        v = self._raw(name, default)
+        if v is None:
+            return v
+        if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            raise self.error(name, f"expected an array of numbers, got {v!r}")
+        if length is not None and len(v) != length:
+            raise self.error(name, f"expected {length} numbers, got {len(v)}")
+        out = [float(x) for x in v]
+        for x in out:
+            if not math.isfinite(x):
+                raise self.error(name, f"expected finite numbers, got {x}")
+            _check_range(self, name, x, min, max, False, False)
+        return out
+
+    def range(self, name: str, default: Any = _MISSING, *, min: float | None = None,
+              max: float | None = None) -> tuple[float, float]:
+        """A closed interval ``[lo, hi]`` given as a 2-array (or one number for lo = hi)."""
+        v = self._raw(name, default)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            v = [v, v]
+        self._seen.add(name)
+        tmp = Section({name: v}, self.path, self.prefix)
+        lo, hi = tmp.vector(name, 2, min=min, max=max)
+        if lo > hi:
+            raise self.error(name, f"expected [low, high] with low <= high, got [{lo}, {hi}]")
+        return lo, hi
+
+    def path_value(self, name: str, default: Any = _MISSING, *, must_exist: bool = True) -> Path | None:
+        """A file path, resolved relative to the config file's folder."""
+        v = self.string(name, default)
+        if v is None:
+            return None
+        p = Path(v)
+        if not p.is_absolute():
+            p = (self.path.parent / p).resolve()
+        if must_exist and not p.exists():
+            raise self.error(name, f"file not found: {p}")
+        return p
+
+
+def _check_range(sec: Section, name: str, v: float, lo, hi, lo_ex: bool, hi_ex: bool) -> None:
+    if lo is not None and (v < lo or (lo_ex and v == lo)):
+        op = ">" if lo_ex else ">="
+        raise sec.error(name, f"expected a value {op} {lo}, got {v}")
+    if hi is not None and (v > hi or (hi_ex and v == hi)):
+        op = "<" if hi_ex else "<="
+        raise sec.error(name, f"expected a value {op} {hi}, got {v}")
+
+
+def _tname(v: Any) -> str:
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean",
+            int: "an integer", float: "a number"}.get(type(v), type(v).__name__)
+
+
+def parse_floats(text: str, n: Sequence[int], what: str) -> list[float]:
+    """Parse a comma-separated list of numbers typed on a command line.
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"-0.3,0.1,0,90"``.
+    n : sequence of int
+        Allowed counts of numbers.
+    what : str
+        Name of the option, for the error message.
+    """
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise VlpSimError(f"{what}: expected {' or '.join(map(str, n))} comma-separated numbers, got {text!r}") from None
+    if len(vals) not in n or not all(math.isfinite(v) for v in vals):
+        raise VlpSimError(f"{what}: expected {' or '.join(map(str, n))} comma-separated finite numbers, got {text!r}")
+    return vals

@@ -1,0 +1,96 @@
+"""Crash-safe file output: every file is written under a temporary name and renamed.
+
+A reader (or a resumed run) therefore sees either the old file, the complete
+new one, or nothing: never half a frame.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def to_jsonable(obj):
+    """Convert numpy scalars and arrays inside ``obj`` to plain Python."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def json_bytes(obj) -> bytes:
+    """Deterministic JSON (sorted keys, fixed float repr) as UTF-8 bytes."""
+    return (json.dumps(to_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def write_json(path: str | Path, obj) -> None:
+    atomic_write_bytes(path, json_bytes(obj))
+
+
+def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
+    """Encode an 8- or 16-bit grey or BGR image as PNG."""
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_png(path: str | Path, image: np.ndarray, compression: int = 3) -> None:
+    atomic_write_bytes(path, png_bytes(image, compression))
+
+
+def write_exr(path: str | Path, image: np.ndarray, channel: str = "Y") -> None:
+    """Write a linear float32 single-channel image as OpenEXR (channel ``Y``)."""
+    import OpenEXR
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".exr", dir=path.parent)
+    os.close(fd)
+    try:
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        channels = {channel: np.ascontiguousarray(image, dtype=np.float32)}
+        OpenEXR.File(header, channels).write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_exr(path: str | Path, channel: str = "Y") -> np.ndarray:
+    """Read one channel of an OpenEXR file as float32."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        return np.array(f.channels()[channel].pixels, dtype=np.float32)

@@ -1,0 +1,134 @@
+"""Image sensor model (DESIGN.md section 5).
+
+Linear radiance (Mitsuba's units, with an LED of radiance 1 filling a pixel
+giving 1.0) -> electrons -> Poisson shot noise -> Gaussian read noise ->
+full-well clipping -> ADC -> optional gamma. The system gain is calibrated so
+that a fully-on reference LED of radiance ``reference_radiance``, seen for the
+reference exposure, fills ``reference_fill`` of the full well; a longer
+exposure gives proportionally more signal.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Section
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Parameters of the sensor model.
+
+    Parameters
+    ----------
+    full_well_e : float
+        Full-well capacity (electrons).
+    read_noise_e : float
+        Standard deviation of the Gaussian read noise (electrons).
+    reference_fill : float
+        Fraction of the full well that a fully-on reference LED reaches.
+    reference_radiance : float
+        Radiance of that reference LED (scene units).
+    reference_exposure_s : float or None
+        Exposure at which the calibration holds (s); None means the camera's.
+    adc_bits : int
+        ADC resolution (bits): 8, 10, 12 or 16.
+    gamma : float
+        Output gamma (1 = linear); codes are ``(e / full_well) ** (1 / gamma)``.
+    dark_current_e : float
+        Mean dark signal added per frame (electrons).
+    shot_noise : bool
+        Whether to draw Poisson shot noise (False gives an ideal, noiseless sensor
+        apart from read noise).
+    """
+
+    full_well_e: float = 10000.0
+    read_noise_e: float = 3.0
+    reference_fill: float = 0.8
+    reference_radiance: float = 1.0
+    reference_exposure_s: float | None = None
+    adc_bits: int = 8
+    gamma: float = 1.0
+    dark_current_e: float = 0.0
+    shot_noise: bool = True
+
+    @property
+    def max_code(self) -> int:
+        return (1 << self.adc_bits) - 1
+
+    @property
+    def png_bits(self) -> int:
+        """Bit depth of the PNG the frame is written to (8 or 16)."""
+        return 8 if self.adc_bits <= 8 else 16
+
+    def electrons_per_unit(self, exposure_s: float) -> float:
+        """Electrons collected per unit of composite radiance at ``exposure_s``."""
+        ref_t = self.reference_exposure_s or exposure_s
+        return self.reference_fill * self.full_well_e / self.reference_radiance * (exposure_s / ref_t)
+
+    def apply(self, radiance: np.ndarray, exposure_s: float, rng: np.random.Generator) -> np.ndarray:
+        """Turn a linear composite frame into ADC codes.
+
+        Parameters
+        ----------
+        radiance : (H, W) float array
+            Exposure-weighted radiance (scene units); each row already carries its
+            PWM on-fraction.
+        exposure_s : float
+            Exposure time (s).
+        rng : numpy Generator
+            Source of this frame's noise.
+
+        Returns
+        -------
+        (H, W) uint8 or uint16 array
+            ADC codes (0 .. 2**adc_bits - 1).
+        """
+        e = np.asarray(radiance, np.float32) * np.float32(self.electrons_per_unit(exposure_s))
+        if self.dark_current_e:
+            e += np.float32(self.dark_current_e)
+        np.maximum(e, 0.0, out=e)
+        if self.shot_noise:
+            e = rng.poisson(e).astype(np.float32)
+        if self.read_noise_e > 0:
+            e += rng.standard_normal(e.shape, dtype=np.float32) * np.float32(self.read_noise_e)
+        np.clip(e, 0.0, self.full_well_e, out=e)
+        x = e * np.float32(1.0 / self.full_well_e)
+        if self.gamma != 1.0:
+            np.power(x, np.float32(1.0 / self.gamma), out=x)
+        codes = np.rint(x * np.float32(self.max_code))
+        return codes.astype(np.uint8 if self.adc_bits <= 8 else np.uint16)
+
+    def to_png(self, codes: np.ndarray) -> np.ndarray:
+        """Codes as stored in the PNG: 16-bit PNGs hold MSB-aligned codes."""
+        if self.png_bits == 8:
+            return codes.astype(np.uint8)
+        return (codes.astype(np.uint16) << np.uint16(16 - self.adc_bits)).astype(np.uint16)
+
+    def to_dict(self) -> dict:
+        return {"full_well_e": self.full_well_e, "read_noise_e": self.read_noise_e,
+                "reference_fill": self.reference_fill, "reference_radiance": self.reference_radiance,
+                "reference_exposure_s": self.reference_exposure_s, "adc_bits": self.adc_bits,
+                "gamma": self.gamma, "dark_current_e": self.dark_current_e, "shot_noise": self.shot_noise,
+                "png_bits": self.png_bits}
+
+
+def load_sensor(sec: Section) -> SensorParams:
+    """Read the ``[sensor]`` table of a scene file."""
+    bits = sec.integer("adc_bits", 8)
+    if bits not in (8, 10, 12, 14, 16):
+        raise sec.error("adc_bits", f"expected one of 8, 10, 12, 14, 16, got {bits}")
+    p = SensorParams(
+        full_well_e=sec.number("full_well_e", 10000.0, min=1.0),
+        read_noise_e=sec.number("read_noise_e", 3.0, min=0.0),
+        reference_fill=sec.number("reference_fill", 0.8, min=0.0, max=10.0, min_exclusive=True),
+        reference_radiance=sec.number("reference_radiance", 1.0, min=0.0, min_exclusive=True),
+        reference_exposure_s=sec.number("reference_exposure_s", None, min=0.0, min_exclusive=True),
+        adc_bits=bits,
+        gamma=sec.number("gamma", 1.0, min=0.1, max=10.0),
+        dark_current_e=sec.number("dark_current_e", 0.0, min=0.0),
+        shot_noise=sec.boolean("shot_noise", True),
+    )
+    sec.finish()
+    return p
