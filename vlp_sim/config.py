@@ -101,7 +101,9 @@ class Section:
         if name in self.data:
             return self.data[name]
         if default is _MISSING:
-            raise self.error(name, "missing required key")
+            close = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str)], n=1)
+            hint = f" (found '{close[0]}': a typo?)" if close else ""
+            raise self.error(name, "missing required key" + hint)
         return default
 
     def finish(self) -> None:

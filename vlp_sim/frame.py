@@ -166,7 +166,7 @@ class FrameRenderer:
         b = bases if cam is bases.camera else BasisSet(bases.pose, cam, bases.ambient, bases.bases,
                                                       bases.windows, bases.seed)
         linear = composite(b, scene, phases)
-        codes = scene.sensor.apply(linear, cam.exposure_s, rng)
+        codes = scene.sensor.apply(linear, cam.exposure_s, rng, exact_regions=bases.windows)
         labels = {
             "schema": LABELS_SCHEMA,
             "scene": scene.name,

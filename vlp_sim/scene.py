@@ -359,8 +359,9 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
         film.update(crop_offset_x=x0, crop_offset_y=y0, crop_width=w, crop_height=h)
     return mi.load_dict({
         "type": "perspective", "fov": fov_x, "fov_axis": "x",
-        "principal_point_offset_x": (cx_film - W / 2.0) / W,
-        "principal_point_offset_y": (cy_film - H / 2.0) / H,
+        # Mitsuba measures the offset in its own frame (+x image left, +y image up).
+        "principal_point_offset_x": -(cx_film - W / 2.0) / W,
+        "principal_point_offset_y": -(cy_film - H / 2.0) / H,
         "near_clip": 1e-3, "far_clip": 100.0,
         "to_world": mi.ScalarTransform4f(M),
         "sampler": {"type": "independent"},

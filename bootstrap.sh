@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# One-step set-up for vlp_sim, then the main job or the tests.
+#   bash bootstrap.sh main   # set up, then run the paper's experiment (results/paper_double_led)
+#   bash bootstrap.sh test   # set up, then run the test suite
+# Set-up: the system LLVM library Mitsuba's LLVM variants need (Debian's libllvm19,
+# installed with apt-get when missing and possible), a virtual environment in .venv,
+# and the package with its test and Dask extras. Re-running skips what is done.
+set -euo pipefail
+cd "$(dirname "$0")"
+task="${1:-test}"; shift || true
+
+have_llvm() { ls /usr/lib/llvm-19/lib/libLLVM*.so* /usr/lib/*-linux-gnu/libLLVM-19*.so* /usr/lib/*-linux-gnu/libLLVM.so.19* >/dev/null 2>&1; }
+if ! have_llvm; then
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "bootstrap: installing libllvm19 (Mitsuba's LLVM variants need it)" >&2
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19) >&2 \
+      || echo "bootstrap: could not install libllvm19; vlp_sim will fall back to a scalar variant" >&2
+  else
+    echo "bootstrap: libllvm19 missing and apt-get unavailable; vlp_sim will fall back to a scalar variant" >&2
+  fi
+fi
+
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.vlp_sim_installed
+want="$(sha1sum pyproject.toml | cut -d' ' -f1)"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  .venv/bin/python -m pip install -q --upgrade pip >&2 || true
+  .venv/bin/python -m pip install -q -e ".[test,dask]" >&2
+  echo "$want" > "$stamp"
+fi
+
+case "$task" in
+  main)
+    exec .venv/bin/vlp-sim experiment experiments/paper_double_led.toml --out results/paper_double_led "$@" ;;
+  test)
+    exec .venv/bin/python -m pytest "$@" ;;
+  *)
+    echo "usage: bash bootstrap.sh main|test [extra args]" >&2; exit 2 ;;
+esac

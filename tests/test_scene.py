@@ -1,0 +1,142 @@
+"""Scene files: the paper's rig loads as Table 1 says; broken files fail with one clear line."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+import vlp_sim as v
+from vlp_sim.cli import main
+
+
+def test_paper_rig_matches_table_1(paper_scene):
+    cam = paper_scene.camera
+    assert (cam.width, cam.height) == (2048, 1536)
+    assert cam.fx == pytest.approx(3e-3 / 3.2e-6)  # f / pixel pitch = 937.5 px
+    assert (cam.cx, cam.cy) == (1023.5, 767.5)
+    assert cam.exposure_s == 5e-5 and cam.row_time_s == 2e-5
+    assert paper_scene.room.size_m[:2] == (0.8, 0.8)
+    pos = {led.id: tuple(led.position_m) for led in paper_scene.leds}
+    assert pos == {1: (-0.33, -0.33, 2.0), 2: (0.33, 0.33, 2.2)}
+    assert all(led.diameter_m == 0.10 for led in paper_scene.leds)
+    assert "camera.pixel_pitch_m" in paper_scene.assumed and "camera.row_time_s" in paper_scene.assumed
+    assert paper_scene.room.height > 2.2  # LED 2 hangs above the nominal 2 m frame
+
+
+def _edit(path, old, new, count=1):
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new, count))
+
+
+BROKEN = [
+    # (edit in the scene file, key the message must name)
+    ("width = 2048\n", "", "camera.width"),
+    ("width = 2048\n", 'width = "wide"\n', "camera.width"),
+    ("position_m = [0.33, 0.33, 2.20]", "position_m = [0.33, 0.33, 2.60]", "leds[1].position_m"),
+    ("position_m = [0.33, 0.33, 2.20]", "position_m = [0.55, 0.33, 2.20]", "leds[1].position_m"),
+    ("position_m = [0.0, 0.0, 0.0]", "position_m = [0.0, 0.0, 2.1]", "camera.pose.position_m"),
+    ("exposure_s = 5.0e-5", "exposure_sec = 5.0e-5", "camera.exposure_s"),
+    ("[ambient]", "[ambient]\nradiance_w = 1.0", "ambient.radiance_w"),
+    ("diameter_m = 0.10          # ASSUMED (configurable)\n\n[[leds]]", "diameter_m = -0.1\n\n[[leds]]",
+     "leds[0].diameter_m"),
+    ("[room]", "[room\n", ""),
+]
+
+
+@pytest.mark.parametrize("old,new,key", BROKEN)
+def test_broken_scene_exits_with_one_line(scene_copy, tmp_path, capsys, old, new, key):
+    _edit(scene_copy, old, new)
+    out = tmp_path / "out"
+    rc = main(["render", "--scene", str(scene_copy), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0
+    assert len(err) == 1, err
+    assert str(scene_copy) in err[0]
+    if key:
+        assert f": {key}:" in err[0], err[0]
+    assert not out.exists()
+
+
+def test_unknown_key_suggests_the_right_one(scene_copy, capsys):
+    _edit(scene_copy, "exposure_s = 5.0e-5", "exposure_sec = 5.0e-5")
+    with pytest.raises(v.ConfigError, match=r"exposure_s: missing required key \(found 'exposure_sec': a typo\?\)"):
+        v.load_scene(scene_copy)
+    _edit(scene_copy, "exposure_sec = 5.0e-5", "exposure_s = 5.0e-5\nexposur_time = 1")
+    with pytest.raises(v.ConfigError, match=r"camera.exposur_time: unknown key \(did you mean 'exposure_s'\?\)"):
+        v.load_scene(scene_copy)
+
+
+def test_pwm_period_shorter_than_two_rows(scene_copy, tmp_path, capsys):
+    # 30 kHz -> period 33 us, under two 20 us rows: no stripes possible.
+    _edit(scene_copy.parent.parent / "led_profiles" / "paper_rig.toml", "frequency_hz = 3000.0", "frequency_hz = 30000.0")
+    out = tmp_path / "out"
+    rc = main(["render", "--scene", str(scene_copy), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1
+    assert "paper_rig.toml: profile[1].frequency_hz:" in err[0] and "two rows" in err[0]
+    assert not out.exists()
+
+
+def test_missing_codebook_names_key(scene_copy, capsys):
+    _edit(scene_copy, 'codebook = "../led_profiles/paper_rig.toml"', 'codebook = "../led_profiles/nope.toml"')
+    with pytest.raises(v.ConfigError, match=r"codebook: file not found"):
+        v.load_scene(scene_copy)
+
+
+@pytest.mark.parametrize("pose,msg", [
+    ("0,0,2.5,0", "camera height"),
+    ("0.9,0,0,0", "outside the room"),
+    ("0,0,x,0", "comma-separated"),
+    ("0,0,0", "4 comma-separated"),
+    ("nan,0,0,0", "finite"),
+])
+def test_bad_pose_on_command_line(tmp_path, capsys, pose, msg):
+    from conftest import PAPER_SCENE
+    out = tmp_path / "out"
+    rc = main(["render", "--scene", str(PAPER_SCENE), "--pose", pose, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_negative_coordinates_and_relative_out(tmp_path, monkeypatch, capsys):
+    """`--pose -0.3,0.1,0,90` (a value that starts with '-') and a relative --out work."""
+    from conftest import PAPER_SCENE
+    import json
+    monkeypatch.chdir(tmp_path)
+    rc = main(["render", "--scene", str(PAPER_SCENE), "--pose", "-0.3,0.1,0,90", "--tilt", "-2,1.5",
+               "--seed", "4", "--out", "rel/out"])
+    assert rc == 0
+    labels = json.loads((tmp_path / "rel/out/labels.json").read_text())
+    assert labels["pose"]["position_m"] == [-0.3, 0.1, 0.0]
+    assert labels["pose"]["yaw_deg"] == pytest.approx(90.0)
+    assert labels["pose"]["roll_deg"] == pytest.approx(-2.0) and labels["pose"]["pitch_deg"] == pytest.approx(1.5)
+    assert labels["seed"] == 4
+    assert set(labels["versions"]) >= {"vlp_sim", "mitsuba", "drjit"}
+    for led in labels["leds"]:
+        assert {"id", "position_m", "diameter_m", "pixel", "bbox", "visible", "frequency_hz", "duty",
+                "phase_s", "stripe_period_rows"} <= set(led)
+    assert (tmp_path / "rel/out/frame.png").stat().st_size > 0
+    assert re.search(r"wrote .*frame\.png", capsys.readouterr().err)
+
+
+def test_codebook_validation(tmp_path):
+    p = tmp_path / "cb.toml"
+    p.write_text('name = "x"\n[[profile]]\nid = 1\nfrequency_hz = 1000.0\nduty = 1.5\n')
+    with pytest.raises(v.ConfigError, match=r"profile\[0\]\.duty: expected a value <= 1"):
+        v.load_codebook(p)
+    p.write_text('name = "x"\n[[profile]]\nid = 1\nfrequency_hz = 1000.0\ncodeword = "10x1"\n')
+    with pytest.raises(v.ConfigError, match=r"codeword"):
+        v.load_codebook(p)
+
+
+def test_manchester_drive_on_time():
+    """A Manchester codeword is on exactly half the time, and F(t) is its running integral."""
+    prof = v.LedProfile(7, 1000.0, 0.5, codeword="1101")
+    t = np.linspace(0, 3e-3, 30001)
+    s = prof.state(t)
+    F = prof.on_time(t)
+    assert F[-1] == pytest.approx(1.5e-3, rel=1e-9)
+    assert np.allclose(np.cumsum(s)[:-1] * (t[1] - t[0]), F[1:], atol=2e-7)
