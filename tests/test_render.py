@@ -119,7 +119,7 @@ def test_stripe_period_and_duty(paper_scene, freq, duty):
     # Camera 0.6 m under LED 1: its image is 0.1 / 1.4 * 937.5 = 67 px across.
     pose = v.Pose.from_degrees(led.position_m[0], led.position_m[1], 0.6, 0.0)
     b = r.render_bases(pose, seed=4, camera=cam, windowed=False, spp=16)
-    frame = composite(b, scene, {1: 1.234e-4, 2: 0.0})
+    frame = composite(b, {1: 1.234e-4, 2: 0.0})
     basis = b.bases[1]
     rows = np.nonzero(basis[:, 160] > 0.9)[0]  # rows crossing the disc's centre column
     # On-fraction of each row, read off the frame against the LED's fully-on image.
@@ -156,7 +156,7 @@ def test_composite_matches_brute_force(paper_scene):
     pose = v.Pose.from_degrees(-0.33, -0.33, 1.2, 20.0)
     phases = {1: 3.3e-5, 2: 1.1e-4}
     b = r.render_bases(pose, seed=8, windowed=False, spp=16)
-    comp = composite(b, scene, phases)
+    comp = composite(b, phases)
     ref = render_reference(r, pose, phases, slices_per_exposure=40, seed=8, spp=16)
     peak = np.maximum(sum(b.bases.values()), 1e-6)
     err = np.abs(comp - ref)

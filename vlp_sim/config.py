@@ -189,6 +189,8 @@ class Section:
               max: float | None = None) -> tuple[float, float]:
         """A closed interval ``[lo, hi]`` given as a 2-array (or one number for lo = hi)."""
         v = self._raw(name, default)
+        if isinstance(v, tuple):
+            v = list(v)
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             v = [v, v]
         self._seen.add(name)

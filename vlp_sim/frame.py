@@ -47,11 +47,26 @@ def pose_labels(pose: Pose) -> dict:
     }
 
 
-def led_labels(scene: Scene, camera: Camera, pose: Pose, phases: dict) -> list:
-    """One label per LED of the scene (visible or not)."""
+def led_labels(leds, camera: Camera, pose: Pose, phases: dict, map_leds=None) -> list:
+    """One label per LED (visible or not).
+
+    Parameters
+    ----------
+    leds : sequence of Led
+        The LEDs as rendered: their true positions give ``pixel`` and ``bbox``.
+    camera : Camera
+        The camera as rendered (true intrinsics).
+    pose : Pose
+        True camera pose.
+    phases : dict
+        LED-ID -> PWM phase (s).
+    map_leds : sequence of Led, optional
+        The same LEDs as the user's map has them (nominal positions); ``position_m``
+        then holds the map's value and ``true_position_m`` the rendered one.
+    """
     out = []
     W, H = camera.width, camera.height
-    for led in scene.leds:
+    for slot, led in enumerate(leds):
         c = np.asarray(led.position_m, float)
         zc = float(camera.to_camera(c[None], pose)[0, 2])
         bb = led_image_bbox(camera, pose, led)
@@ -67,8 +82,9 @@ def led_labels(scene: Scene, camera: Camera, pose: Pose, phases: dict) -> list:
             fully = bb[0] >= -0.5 and bb[2] < W - 0.5 and bb[1] >= -0.5 and bb[3] < H - 0.5
             bbox = list(bb)
         p = led.profile
+        nominal = np.asarray(map_leds[slot].position_m, float) if map_leds is not None else c
         out.append({
-            "id": led.id, "position_m": c.tolist(), "diameter_m": led.diameter_m,
+            "id": led.id, "position_m": nominal.tolist(), "true_position_m": c.tolist(), "diameter_m": led.diameter_m,
             "pixel": pixel if bbox is not None else None, "bbox": bbox,
             "visible": bool(visible), "fully_visible": bool(fully), "depth_m": zc,
             "distance_m": float(np.linalg.norm(c - pose.position_m)),
@@ -131,15 +147,29 @@ class FrameRenderer:
         self.renderer = Renderer(scene, variant)
 
     def bases(self, pose: Pose, seed: int = 0, pose_index: int = 0, camera: Camera | None = None,
-              scene_check: bool = True) -> BasisSet:
-        """Render (and return) the bases of one pose."""
+              leds: tuple | None = None, scene_check: bool = True) -> BasisSet:
+        """Render (and return) the bases of one pose.
+
+        Parameters
+        ----------
+        pose : Pose
+            Camera pose.
+        seed, pose_index : int
+            The sample seed comes from these only.
+        camera : Camera, optional
+            The camera as built (e.g. with a focal-length error); default the scene's.
+        leds : tuple of Led, optional
+            The scene's luminaires slot by slot with other IDs, drives or positions.
+        scene_check : bool
+            Refuse poses outside the room or above the LEDs.
+        """
         if scene_check:
             self.scene.check_pose(pose)
-        return self.renderer.render_bases(pose, mitsuba_seed(seed, pose_index), camera=camera)
+        return self.renderer.render_bases(pose, mitsuba_seed(seed, pose_index), camera=camera, leds=leds)
 
     def frame(self, bases: BasisSet, seed: int = 0, frame_index: int = 0, phases: dict | None = None,
               exposure_s: float | None = None, extra_labels: dict | None = None,
-              label_scene: Scene | None = None) -> Frame:
+              map_leds: tuple | None = None) -> Frame:
         """Composite, add sensor noise and label one frame of a pose.
 
         Parameters
@@ -154,25 +184,25 @@ class FrameRenderer:
             Override of the exposure (the bases do not depend on it).
         extra_labels : dict, optional
             Merged into the labels (e.g. dataset indices).
-        label_scene : Scene, optional
-            Scene whose LED positions are written to the labels (the nominal map
-            when the rendered scene carries survey errors).
+        map_leds : tuple of Led, optional
+            The LEDs as the user's map has them (nominal positions, slot by slot),
+            written to the labels' ``position_m`` when the rendered ones carry survey errors.
         """
         scene = self.scene
         cam = bases.camera if exposure_s is None else bases.camera.replace(exposure_s=float(exposure_s))
         rng = frame_rng(seed, frame_index)
         if phases is None:
-            phases = {led.id: float(rng.uniform(0.0, led.profile.period_s)) for led in scene.leds}
+            phases = {led.id: float(rng.uniform(0.0, led.profile.period_s)) for led in bases.leds}
         b = bases if cam is bases.camera else BasisSet(bases.pose, cam, bases.ambient, bases.bases,
-                                                      bases.windows, bases.seed)
-        linear = composite(b, scene, phases)
+                                                      bases.windows, bases.seed, bases.leds)
+        linear = composite(b, phases)
         codes = scene.sensor.apply(linear, cam.exposure_s, rng, exact_regions=bases.windows)
         labels = {
             "schema": LABELS_SCHEMA,
             "scene": scene.name,
             "camera": camera_labels(cam),
             "pose": pose_labels(bases.pose),
-            "leds": led_labels(label_scene or scene, cam, bases.pose, phases),
+            "leds": led_labels(bases.leds, cam, bases.pose, phases, map_leds),
             "sensor": scene.sensor.to_dict(),
             "seed": int(seed),
             "frame_index": int(frame_index),

@@ -54,6 +54,8 @@ class BasisSet:
         Full-resolution windows (px, half-open).
     seed : int
         Mitsuba sample seed.
+    leds : tuple of Led
+        The LEDs as rendered (IDs, drives and true positions).
     """
 
     pose: Pose
@@ -62,6 +64,7 @@ class BasisSet:
     bases: dict
     windows: list = field(default_factory=list)
     seed: int = 0
+    leds: tuple = ()
 
     @property
     def nbytes(self) -> int:
@@ -85,10 +88,10 @@ def led_image_bbox(camera: Camera, pose: Pose, led) -> tuple | None:
     return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
 
 
-def _windows(scene: Scene, camera: Camera, pose: Pose) -> list:
+def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> list:
     W, H = camera.width, camera.height
     wins = []
-    for led in scene.leds:
+    for led in leds or scene.leds:
         bb = led_image_bbox(camera, pose, led)
         if bb is None:
             continue
@@ -141,17 +144,37 @@ class Renderer:
         self._mi = mi
         self.mi_scene = mi.load_dict(mitsuba_scene_dict(scene), optimize=False)
         self.params = mi.traverse(self.mi_scene)
-        self._emitter_keys = {led.id: f"led_{led.id}.emitter.radiance.value" for led in scene.leds}
+        # Emitters are addressed by slot (their order in the scene file), so a pose may
+        # give the same luminaires other IDs, drives or surveyed positions.
+        self._emitter_keys = [f"led_{led.id}.emitter.radiance.value" for led in scene.leds]
+        self._shape_keys = [f"led_{led.id}.to_world" for led in scene.leds]
+        self._positions = [tuple(led.position_m) for led in scene.leds]
         self._ambient_key = "ceiling.emitter.radiance.value" if scene.ambient_radiance > 0 else None
         self._state = None
 
     # -- emitter switching ----------------------------------------------------------
+    def _place(self, leds) -> None:
+        """Move the LED discs to ``leds``' positions (e.g. a survey error)."""
+        from .scene import _FLIP_X, _matrix
+        changed = False
+        for i, led in enumerate(leds):
+            pos = tuple(float(x) for x in led.position_m)
+            if pos != self._positions[i]:
+                r = led.radius_m
+                self.params[self._shape_keys[i]] = self._mi.ScalarTransform4f(_matrix(_FLIP_X, pos, (r, r, 1)))
+                self._positions[i] = pos
+                changed = True
+        if changed:
+            self.params.update()
+            self._state = None
+
     def _set_state(self, on: dict, ambient: bool) -> None:
+        """``on``: slot index -> power in [0, 1]."""
         state = (tuple(sorted(on.items())), ambient)
         if state == self._state:
             return
-        for led in self.scene.leds:
-            self.params[self._emitter_keys[led.id]] = float(led.radiance * on.get(led.id, 0.0))
+        for i, led in enumerate(self.scene.leds):
+            self.params[self._emitter_keys[i]] = float(led.radiance * on.get(i, 0.0))
         if self._ambient_key:
             self.params[self._ambient_key] = float(self.scene.ambient_radiance if ambient else 0.0)
         self.params.update()
@@ -185,7 +208,7 @@ class Renderer:
         return full, wins
 
     def render_bases(self, pose: Pose, seed: int = 0, camera: Camera | None = None,
-                     windowed: bool = True, spp: int | None = None) -> BasisSet:
+                     windowed: bool = True, spp: int | None = None, leds: tuple | None = None) -> BasisSet:
         """Render the ambient image and one basis per LED at ``pose``.
 
         Parameters
@@ -202,27 +225,35 @@ class Renderer:
             the whole frame at full resolution and ``spp`` (reference quality).
         spp : int, optional
             Override of the samples per pixel.
+        leds : tuple of Led, optional
+            The scene's LEDs, slot by slot, with other IDs, drives or positions.
         """
         camera = camera or self.scene.camera
-        self._current_windows = _windows(self.scene, camera, pose) if windowed else []
+        leds = tuple(leds) if leds is not None else self.scene.leds
+        if len(leds) != len(self.scene.leds):
+            raise ValueError("leds must give one entry per LED of the scene")
+        self._place(leds)
+        self._current_windows = _windows(self.scene, camera, pose, leds) if windowed else []
         ambient = None
         if self._ambient_key:
             self._set_state({}, True)
             ambient, _ = self._render_distorted(camera, pose, seed, windowed, spp)
         bases = {}
-        for led in self.scene.leds:
-            self._set_state({led.id: 1.0}, False)
+        for i, led in enumerate(leds):
+            self._set_state({i: 1.0}, False)
             bases[led.id], _ = self._render_distorted(camera, pose, seed, windowed, spp)
         if ambient is None:
             ambient = np.zeros((camera.height, camera.width), np.float32)
-        return BasisSet(pose, camera, ambient, bases, list(self._current_windows), seed)
+        return BasisSet(pose, camera, ambient, bases, list(self._current_windows), seed, leds)
 
     def render_state(self, pose: Pose, on: dict, ambient: bool = True, seed: int = 0,
                      camera: Camera | None = None, windowed: bool = True, spp: int | None = None) -> np.ndarray:
         """Render a global-shutter image with each LED at power ``on[id]`` in [0, 1]."""
         camera = camera or self.scene.camera
+        self._place(self.scene.leds)
         self._current_windows = _windows(self.scene, camera, pose) if windowed else []
-        self._set_state(on, ambient and self._ambient_key is not None)
+        slot = {led.id: i for i, led in enumerate(self.scene.leds)}
+        self._set_state({slot[k]: p for k, p in on.items()}, ambient and self._ambient_key is not None)
         img, _ = self._render_distorted(camera, pose, seed, windowed, spp)
         return img
 
@@ -269,21 +300,19 @@ def _distortion_maps(camera: Camera) -> tuple:
 
 # -- compositing -----------------------------------------------------------------
 
-def line_weights(scene: Scene, camera: Camera, phases: dict) -> dict:
+def line_weights(leds, camera: Camera, phases: dict) -> dict:
     """Per-line on-fractions ``w_k`` of each LED, LED-ID -> (n_lines,) array."""
     t0 = camera.line_start_times()
-    return {led.id: led.profile.row_weights(t0, camera.exposure_s, phases.get(led.id, 0.0)) for led in scene.leds}
+    return {led.id: led.profile.row_weights(t0, camera.exposure_s, phases.get(led.id, 0.0)) for led in leds}
 
 
-def composite(bases: BasisSet, scene: Scene, phases: dict, out: np.ndarray | None = None) -> np.ndarray:
+def composite(bases: BasisSet, phases: dict, out: np.ndarray | None = None) -> np.ndarray:
     """The rolling-shutter frame (linear radiance) from a pose's bases.
 
     Parameters
     ----------
     bases : BasisSet
-        The pose's ambient and per-LED images.
-    scene : Scene
-        Gives each LED's drive.
+        The pose's ambient and per-LED images (and the LEDs' drives).
     phases : dict
         LED-ID -> PWM phase (s).
     out : array, optional
@@ -294,7 +323,7 @@ def composite(bases: BasisSet, scene: Scene, phases: dict, out: np.ndarray | Non
     (H, W) float32 array
     """
     cam = bases.camera
-    weights = line_weights(scene, cam, phases)
+    weights = line_weights(bases.leds, cam, phases)
     if out is None:
         out = np.empty_like(bases.ambient)
     np.copyto(out, bases.ambient)
