@@ -106,6 +106,16 @@ class Section:
             raise self.error(name, "missing required key" + hint)
         return default
 
+    def allow(self, keys) -> None:
+        """Reject, before anything is read, keys outside ``keys`` (so a typo is
+        reported as such rather than as the missing key it was meant to be)."""
+        keys = list(keys)
+        for k in self.data:
+            if k not in keys:
+                close = difflib.get_close_matches(k, keys, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise self.error(k, f"unknown key{hint}; known keys here: {', '.join(sorted(keys))}")
+
     def finish(self) -> None:
         """Reject keys that no getter asked for."""
         unknown = [k for k in self.data if k not in self._seen]

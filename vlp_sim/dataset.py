@@ -137,19 +137,36 @@ class DatasetConfig:
         })
 
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
 def _resolve_named(sec: Section, key: str, default_dir: str, suffix: str = ".toml") -> Path:
-    """A file given by name (looked up in the project's folder) or by path."""
+    """A file given by name (``paper_rig`` -> ``<project>/scenes/paper_rig.toml``) or by path.
+
+    A path must stay inside the project or inside the config file's own folder: a
+    config that names ``../../etc/passwd`` is refused rather than read.
+    """
     text = sec.string(key)
-    root = Path(__file__).resolve().parents[1]
+    if not text.strip():
+        raise sec.error(key, "expected a name or a path, got an empty string")
     if "/" not in text and "\\" not in text and not text.endswith(suffix):
-        p = root / default_dir / (text + suffix)
+        p = PROJECT_ROOT / default_dir / (text + suffix)
         if not p.exists():
-            raise sec.error(key, f"no {default_dir}/{text}{suffix}")
+            known = sorted(q.stem for q in (PROJECT_ROOT / default_dir).glob(f"*{suffix}"))
+            import difflib
+            close = difflib.get_close_matches(text, known, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(known)})"
+            raise sec.error(key, f"no {default_dir}/{text}{suffix}{hint}")
         return p
     p = Path(text)
     if not p.is_absolute():
-        p = (sec.path.parent / p).resolve()
-    if not p.exists():
+        p = sec.path.parent / p
+    p = p.resolve()
+    allowed = (PROJECT_ROOT, sec.path.parent.resolve())
+    if not any(p == a or a in p.parents for a in allowed):
+        raise sec.error(key, f"{text!r} points outside the project and the config's folder; "
+                        f"give a name from {default_dir}/ or a path inside the project")
+    if not p.is_file():
         raise sec.error(key, f"file not found: {p}")
     return p
 
@@ -169,6 +186,9 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     path = Path(path)
     data = load_toml(path)
     root = Section(data, path)
+    root.allow(["schema", "kind", "name", "description", "scene", "seed", "frames", "frames_per_pose", "shard_size",
+                "write_exr", "camera", "sensor", "render", "leds", "pose", "frame", "perturb", "run",
+                *other_sections])
     root.integer("schema", 1, min=1, max=1)
     k = root.string("kind", kind, choices=["dataset", "experiment"])
     if k != kind:
@@ -280,7 +300,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
             raise root.error("frames", f"grid mode gives {n_grid} poses x {fpp} frames = {n_grid * fpp}; "
                              f"got {frames} (leave it out)")
     elif frames is None:
-        raise root.error("frames", "missing required key")
+        frames = root.integer("frames", min=1, max=10**9)  # raises, with a did-you-mean
     if frames <= 0:
         raise root.error("frames", "expected at least one frame")
 

@@ -1,0 +1,256 @@
+"""Datasets: smoke run, determinism across workers and Dask, kill + resume, validate, hostile configs."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from vlp_sim.cli import main
+from vlp_sim.config import ConfigError
+from vlp_sim.dataset import generate_dataset, load_dataset_config, validate_dataset
+
+from conftest import ROOT
+
+SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
+VLP = [sys.executable, "-m", "vlp_sim"]
+
+
+def tree_bytes(d: Path) -> dict:
+    """Every file of a dataset except the timing record, as bytes."""
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
+            if p.is_file() and p.name != "timing.json"}
+
+
+@pytest.fixture(scope="module")
+def smoke_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("smoke") / "ds"
+    generate_dataset(SMOKE, out)
+    return out
+
+
+def test_smoke_dataset_is_complete_and_self_describing(smoke_dataset):
+    card = json.loads((smoke_dataset / "card.json").read_text())
+    assert card["counts"]["frames"] == 8 and card["counts"]["shards"] == 2
+    assert card["root_seed"] == 7 and {"vlp_sim", "mitsuba", "drjit"} <= set(card["versions"])
+    assert "labels/leds.csv" in card["fields"] and card["fields"]["labels/leds.csv"]["u_px"] == "px"
+    frames = list(csv.DictReader((smoke_dataset / "labels/frames.csv").open()))
+    leds = list(csv.DictReader((smoke_dataset / "labels/leds.csv").open()))
+    assert len(frames) == 8
+    assert len(leds) == card["counts"]["led_observations"] == sum(int(f["n_visible"]) for f in frames)
+    # Two frames per pose share the pose (bases reused) but not their noise or phase.
+    assert frames[0]["x_m"] == frames[1]["x_m"] and frames[0]["exposure_s"] != frames[1]["exposure_s"]
+    ids = {int(r["led_id"]) for r in leds}
+    assert ids <= set(range(1, 13)) and len(ids) > 2  # random IDs from the 12-ID codebook
+    for f in frames:
+        lab = json.loads((smoke_dataset / f["file"].replace(".png", ".json")).read_text())
+        assert lab["dataset"]["frame"] == int(f["frame"])
+        assert lab["camera"]["width"] == 640
+    coco = json.loads((smoke_dataset / "labels/coco.json").read_text())
+    assert len(coco["annotations"]) == len(leds) and len(coco["images"]) == 8
+    assert validate_dataset(smoke_dataset) == []
+
+
+@pytest.mark.slow
+def test_two_workers_give_identical_files(smoke_dataset, tmp_path):
+    out = tmp_path / "w2"
+    generate_dataset(SMOKE, out, workers=2)
+    assert tree_bytes(out) == tree_bytes(smoke_dataset)
+    t = json.loads((out / "timing.json").read_text())
+    assert t["workers"] == 2 and t["frames_rendered"] == 8
+
+
+def test_validate_catches_deleted_altered_and_extra_files(smoke_dataset, tmp_path):
+    d = tmp_path / "copy"
+    shutil.copytree(smoke_dataset, d)
+    (d / "frames/000003.png").unlink()
+    data = bytearray((d / "frames/000005.png").read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (d / "frames/000005.png").write_bytes(bytes(data))
+    (d / "frames/999999.png").write_bytes(b"stray")
+    problems = validate_dataset(d)
+    text = "\n".join(problems)
+    assert "000003.png: missing" in text
+    assert "000005.png: altered" in text
+    assert "999999.png: extra file" in text
+    assert main(["validate", str(d)]) == 1
+    assert main(["validate", str(smoke_dataset)]) == 0
+
+
+def _config_variant(tmp_path: Path, **changes) -> Path:
+    text = SMOKE.read_text()
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new)
+    p = tmp_path / "cfg.toml"
+    p.write_text(text.replace('scene = "paper_rig"', f'scene = "{ROOT / "scenes" / "paper_rig.toml"}"'))
+    return p
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_to_identical_dataset(tmp_path):
+    # Four shards of two frames: the run is killed once the first shard is committed.
+    cfg = _config_variant(tmp_path, **{"shard_size = 4": "shard_size = 2"})
+    ref = tmp_path / "ref"
+    generate_dataset(cfg, ref)
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(VLP + ["dataset", str(cfg), "--out", str(out)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "shards/00000.json").exists():
+        assert proc.poll() is None, "dataset run ended before it could be killed"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (out / "shards/00000.json").exists(), "run did not get far enough to test resume"
+    assert not (out / "card.json").exists()
+    assert validate_dataset(out)  # incomplete: validate says so
+    # Damage a committed frame too: resume must redo that shard.
+    (out / "frames/000000.png").write_bytes(b"half a png")
+    rc = subprocess.run(VLP + ["dataset", str(cfg), "--out", str(out)], env=env, capture_output=True, text=True)
+    assert rc.returncode == 0, rc.stderr
+    assert tree_bytes(out) == tree_bytes(ref)
+    assert validate_dataset(out) == []
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["frames_resumed"] >= 0 and timing["frames_rendered"] <= 8
+
+
+def test_resume_refuses_other_config(smoke_dataset, tmp_path, capsys):
+    d = tmp_path / "copy"
+    shutil.copytree(smoke_dataset, d)
+    cfg = _config_variant(tmp_path, **{"seed = 7": "seed = 8"})
+    assert main(["dataset", str(cfg), "--out", str(d)]) == 2
+    assert "another config" in capsys.readouterr().err
+    assert tree_bytes(d) == tree_bytes(smoke_dataset)  # nothing damaged
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_identical_files(smoke_dataset, tmp_path):
+    """A real scheduler and two workers on loopback (the `dask` command line)."""
+    pytest.importorskip("distributed")
+    dask = Path(sys.executable).with_name("dask")
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        from distributed import Client
+        time.sleep(1.0)
+        for i in range(2):
+            procs.append(subprocess.Popen([str(dask), "worker", addr, "--nworkers", "1", "--nthreads", "1",
+                                           "--no-dashboard", "--name", f"w{i}"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with Client(addr, timeout=30) as c:
+            c.wait_for_workers(2, timeout=60)
+        out = tmp_path / "dask"
+        assert main(["dataset", str(SMOKE), "--out", str(out), "--scheduler", addr]) == 0
+        assert tree_bytes(out) == tree_bytes(smoke_dataset)
+        assert json.loads((out / "timing.json").read_text())["scheduler"] == addr
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
+    port = _free_port()
+    rc = main(["dataset", str(SMOKE), "--out", str(tmp_path / "x"), "--scheduler", f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "Dask scheduler" in err[0]
+
+
+HOSTILE = [
+    ("frames = 8", "frames = [8", "malformed TOML"),
+    ("frames_per_pose = 2", "frames_per_pos = 2", "unknown key (did you mean 'frames_per_pose'?)"),
+    ("frames = 8", "framess = 8", "framess: unknown key (did you mean 'frames'?)"),
+    ("frames = 8", 'frames = "eight"', "frames: expected an integer"),
+    ("frames = 8", "frames = -3", "frames: expected a value >= 1"),
+    ("shard_size = 4", "shard_size = 3", "shard_size: must be a multiple of frames_per_pose"),
+    ("z_m = [0.0, 0.3]", "z_m = [0.0, 2.5]", "pose.z_m: expected a value <="),
+    ("x_m = [-0.05, 0.05]", "x_m = [0.05, -0.05]", "pose.x_m: expected [low, high]"),
+    ('scene = "paper_rig"', 'scene = "../../../../etc/passwd"', "points outside the project"),
+    ('scene = "paper_rig"', 'scene = "paper_rgi"', "did you mean 'paper_rig'"),
+    ('codebook = "codebook_12"', 'codebook = "/etc/hostname"', "points outside the project"),
+    ("exposure_s = [4.0e-5, 6.0e-5]", "exposure_s = [4.0e-5, nan]", "finite"),
+    ('assign = "random"', 'assign = "randon"', "did you mean 'random'"),
+]
+
+
+@pytest.mark.parametrize("old,new,msg", HOSTILE)
+def test_hostile_config_is_one_clear_line(tmp_path, capsys, old, new, msg):
+    text = SMOKE.read_text()
+    assert old in text
+    cfg = tmp_path / "exp" / "bad.toml"
+    cfg.parent.mkdir()
+    cfg.write_text(text.replace(old, new))
+    out = tmp_path / "out"
+    rc = main(["dataset", str(cfg), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert str(cfg) in err[0] and msg in err[0], err[0]
+    assert not out.exists()
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert main(["dataset", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "file not found" in capsys.readouterr().err
+
+
+def test_config_loader_property_never_crashes():
+    """Random edits of a valid config give a config or a ConfigError, nothing else."""
+    hyp = pytest.importorskip("hypothesis")
+    from hypothesis import given, settings, strategies as st
+    import tempfile
+
+    base = SMOKE.read_text().splitlines()
+    values = st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_infinity=True),
+                       st.text(max_size=12), st.booleans(), st.lists(st.floats(-5, 5), max_size=4))
+
+    def toml_value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, float):
+            return {"nan": "nan", "inf": "inf", "-inf": "-inf"}.get(repr(v), repr(v))
+        if isinstance(v, list):
+            return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+        return str(v)
+
+    editable = [i for i, line in enumerate(base) if " = " in line and not line.startswith("#")]
+
+    @settings(max_examples=60, deadline=None)
+    @given(st.sampled_from(editable), values)
+    def check(i, v):
+        lines = list(base)
+        key = lines[i].split(" = ")[0]
+        lines[i] = f"{key} = {toml_value(v)}"
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "c.toml"
+            p.write_text("\n".join(lines).replace('scene = "paper_rig"', 'scene = "paper_rig"'))
+            try:
+                load_dataset_config(p)
+            except ConfigError as exc:
+                assert str(p) in str(exc) and "\n" not in str(exc)
+
+    del hyp
+    check()
