@@ -63,6 +63,7 @@ class PoseSampling:
     roll_deg: tuple
     pitch_deg: tuple
     repeats: int
+    poses: tuple = ()    # mode "list": explicit (x_m, y_m, z_m, yaw_deg, roll_deg, pitch_deg) per pose
 
 
 @dataclass(frozen=True)
@@ -271,11 +272,13 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     scene = scene.replace(camera=cam, sensor=sensor, render=render, leds=leds)
 
     ps = root.section("pose")
-    mode = ps.string("mode", "random", choices=["random", "grid"])
+    mode = ps.string("mode", "random", choices=["random", "grid", "list"])
     room = scene.room
     lowest = min(led.position_m[2] for led in scene.leds)
 
     def axis(key, lo, hi):
+        if mode == "list":
+            return ps.range(key, (lo, hi))
         if mode == "grid" and key in ("x_m", "y_m", "z_m"):
             vals = ps.vector(key, None, min=lo, max=hi)
             if not vals:
@@ -290,8 +293,25 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     roll = ps.range("roll_deg", (0.0, 0.0), min=-45.0, max=45.0)
     pitch = ps.range("pitch_deg", (0.0, 0.0), min=-45.0, max=45.0)
     repeats = ps.integer("repeats", 1, min=1, max=100000)
+    listed = ()
+    if mode == "list":
+        raw_list = ps.data.get("poses")
+        ps._seen.add("poses")
+        if raw_list is None and "sweep" in other_sections and "sweep" in data:
+            raw_list = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]  # placeholder: the experiment's [sweep] lists the poses
+        if not isinstance(raw_list, list) or not raw_list:
+            raise ps.error("poses", "mode 'list' needs poses = [[x_m, y_m, z_m, yaw_deg, roll_deg, pitch_deg], ...]")
+        items = []
+        for i, item in enumerate(raw_list):
+            sub = Section({"p": item}, path, f"{ps.key('poses')}[{i}]")
+            v6 = sub.vector("p", 6)
+            if not (-room.half_x < v6[0] < room.half_x and -room.half_y < v6[1] < room.half_y
+                    and 0 <= v6[2] < lowest and abs(v6[4]) <= 45 and abs(v6[5]) <= 45):
+                raise ps.error(f"poses[{i}]", f"pose {v6} is outside the room, above the LEDs or tilted > 45 deg")
+            items.append(tuple(v6))
+        listed = tuple(items)
     ps.finish()
-    poses = PoseSampling(mode, x, y, z, yaw, roll, pitch, repeats)
+    poses = PoseSampling(mode, x, y, z, yaw, roll, pitch, repeats, listed)
     if mode == "grid":
         n_grid = len(x) * len(y) * len(z) * repeats
         if frames is None:
@@ -299,6 +319,11 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
         elif frames != n_grid * fpp:
             raise root.error("frames", f"grid mode gives {n_grid} poses x {fpp} frames = {n_grid * fpp}; "
                              f"got {frames} (leave it out)")
+    elif mode == "list":
+        if frames is not None and frames != len(listed) * fpp:
+            raise root.error("frames", f"{len(listed)} listed poses x {fpp} frames = {len(listed) * fpp}; "
+                             f"got {frames} (leave it out)")
+        frames = len(listed) * fpp
     elif frames is None:
         frames = root.integer("frames", min=1, max=10**9)  # raises, with a did-you-mean
     if frames <= 0:
@@ -357,12 +382,17 @@ def pose_spec(cfg: DatasetConfig, pose_index: int) -> PoseSpec:
         iy, ix = divmod(rem, nx)
         x, y, z = ps.x_m[ix], ps.y_m[iy], ps.z_m[iz]
         grid = (ix, iy, iz, pose_index % ps.repeats)
+    elif ps.mode == "list":
+        x, y, z = ps.poses[pose_index][:3]
+        grid = None
     else:
         x, y, z = (rng.uniform(*ps.x_m), rng.uniform(*ps.y_m), rng.uniform(*ps.z_m))
         grid = None
     yaw = rng.uniform(*ps.yaw_deg) % 360.0
     roll = rng.uniform(*ps.roll_deg)
     pitch = rng.uniform(*ps.pitch_deg)
+    if ps.mode == "list":
+        yaw, roll, pitch = ps.poses[pose_index][3:]
     scene = cfg.scene
     leds = scene.leds
     if cfg.assign == "random":

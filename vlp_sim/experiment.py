@@ -1,0 +1,489 @@
+"""Experiments: the paper's 384-fix double-LED experiment, error budgets and sweeps.
+
+``vlp-sim experiment experiments/paper_double_led.toml --out results/paper_double_led``
+renders every frame of every scenario, locates each one end to end (detect,
+classify, solve) with each configured solver, and writes:
+
+- ``fixes.csv``: one row per (scenario, frame, solver);
+- ``summary.json``: ``scenarios.<scenario>.solvers.<solver>.error_3d_m.{mean,median,p90,max}``,
+  likewise ``error_2d_m``, ``yaw_error_deg``, ``time_per_fix_s``, per-height tables,
+  ID accuracy, failures with their reasons, the paper's numbers and the error budget;
+- ``summary.md``: the same as tables;
+- the paper's figures: 3-D and horizontal views per height (Fig. 9), mean error
+  against height (Fig. 10), error CDF (Fig. 11), error histogram (Fig. 12).
+
+Frames are rendered and located in shards (the same engine as datasets), so a
+killed run resumes, and ``--workers`` / ``--scheduler`` spread the work.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cli import command
+from .config import Section, VlpSimError, load_toml
+from .dataset import (DatasetConfig, Perturbation, execute_shards, load_dataset_config, pose_spec,
+                      render_shard_frames, shard_manifest_path)
+from .io import atomic_write_bytes, json_bytes
+
+PAPER = {"mean_error_3d_m": 0.0199, "max_error_3d_m": 0.0385, "p90_below_m": 0.03, "time_per_fix_s": 0.05628,
+         "cpu": "Intel i7-7700HQ @ 2.8 GHz", "source": "Guan et al., Appl. Sci. 9(6):1238 (2019), Section 3"}
+
+SOLVERS = ("paper", "exact", "exact+imu", "pnp", "auto")
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """One scenario of an experiment: a dataset plan plus how its frames are located."""
+
+    name: str
+    dataset: DatasetConfig
+    solvers: tuple
+    model: str | None
+    description: str = ""
+
+    # The shard engine needs these from its config.
+    @property
+    def frames(self) -> int:
+        return self.dataset.frames
+
+    @property
+    def n_shards(self) -> int:
+        return self.dataset.n_shards
+
+    @property
+    def path(self) -> Path:
+        return self.dataset.path
+
+    def shard_frames(self, shard: int) -> range:
+        return self.dataset.shard_frames(shard)
+
+    def resolved(self) -> dict:
+        model_hash = None
+        if self.model and Path(self.model).exists():
+            model_hash = hashlib.sha256(Path(self.model).read_bytes()).hexdigest()
+        return {"scenario": self.name, "dataset": self.dataset.resolved(), "solvers": list(self.solvers),
+                "model": self.model, "model_sha256": model_hash}
+
+    def digest(self) -> str:
+        return hashlib.sha256(json_bytes(self.resolved())).hexdigest()
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    path: Path
+    scenarios: tuple
+    budget: bool
+    sweep: dict | None
+    description: str = ""
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Load and validate an experiment config (``kind = "experiment"``)."""
+    path = Path(path)
+    base = load_dataset_config(path, kind="experiment",
+                               other_sections=("scenarios", "solvers", "model", "budget", "sweep"))
+    root = Section(load_toml(path), path)
+    solvers = root.data.get("solvers", ["paper", "exact"])
+    if not isinstance(solvers, list) or not solvers or not all(isinstance(s, str) for s in solvers):
+        raise root.error("solvers", f"expected a list of solver names from {', '.join(SOLVERS)}")
+    for s in solvers:
+        if s not in SOLVERS:
+            import difflib
+            close = difflib.get_close_matches(s, SOLVERS, n=1)
+            raise root.error("solvers", f"unknown solver {s!r}" + (f" (did you mean '{close[0]}'?)" if close else
+                                                                 f"; known: {', '.join(SOLVERS)}"))
+    model = root.string("model", "") or None
+    if model:
+        p = Path(model)
+        p = p if p.is_absolute() else (path.parent / p).resolve()
+        if not p.is_file():
+            raise root.error("model", f"file not found: {p}")
+        model = str(p)
+    else:
+        from .locate import default_model_path
+        model = str(default_model_path(base.scene))
+    budget = root.boolean("budget", True)
+    scen_secs = root.sections("scenarios", optional=True)
+    scenarios = []
+    if not scen_secs:
+        scenarios.append(ScenarioRun("ideal", base, tuple(solvers), model))
+    for sec in scen_secs:
+        name = sec.string("name")
+        if not name.replace("_", "").isalnum():
+            raise sec.error("name", f"expected letters, digits and _, got {name!r}")
+        if any(s.name == name for s in scenarios):
+            raise sec.error("name", f"duplicate scenario {name!r}")
+        desc = sec.string("description", "")
+        pe = sec.section("perturb", optional=True)
+        perturb = Perturbation(
+            led_position_m=pe.number("led_position_m", base.perturb.led_position_m, min=0.0, max=0.5),
+            tilt_deg=pe.number("tilt_deg", base.perturb.tilt_deg, min=0.0, max=30.0),
+            focal_rel=pe.number("focal_rel", base.perturb.focal_rel, min=0.0, max=0.5),
+            principal_point_px=pe.number("principal_point_px", base.perturb.principal_point_px, min=0.0, max=1000.0),
+        )
+        pe.finish()
+        ss = sec.section("sensor", optional=True)
+        sensor = base.scene.sensor
+        changes = {}
+        for key in ("read_noise_e", "full_well_e", "reference_fill", "dark_current_e"):
+            if ss.has(key):
+                changes[key] = ss.number(key, min=0.0)
+        if ss.has("shot_noise"):
+            changes["shot_noise"] = ss.boolean("shot_noise")
+        ss.finish()
+        sec.finish()
+        scene = base.scene.replace(sensor=dataclasses.replace(sensor, **changes))
+        ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
+        scenarios.append(ScenarioRun(name, ds, tuple(solvers), model, desc))
+    sweep = root.data.get("sweep")
+    if sweep is not None:
+        sweep = _load_sweep(Section(sweep, path, "sweep"), base)
+        scenarios = [dataclasses.replace(s, dataset=_sweep_dataset(s.dataset, sweep)) for s in scenarios]
+    return Experiment(base.name, path, tuple(scenarios), budget, sweep, root.string("description", ""))
+
+
+# -- sweeps ----------------------------------------------------------------------------
+
+def _load_sweep(sec: Section, base: DatasetConfig) -> dict:
+    sw = {
+        "heights_m": sec.vector("heights_m", None, [0.0, 0.3, 0.6, 0.9, 1.2], min=0.0),
+        "yaw_step_deg": sec.number("yaw_step_deg", 15.0, min=0.1, max=360.0),
+        "tilts_deg": sec.vector("tilts_deg", None, [0.0, 1.0, 2.0, 3.0], min=0.0, max=30.0),
+        "per_value": sec.integer("per_value", 8, min=1, max=10000),
+        "base_height_m": sec.number("base_height_m", 0.15, min=0.0),
+        "xy_m": sec.number("xy_m", 0.2, min=0.0, max=min(base.scene.room.half_x, base.scene.room.half_y)),
+    }
+    lowest = min(led.position_m[2] for led in base.scene.leds)
+    if max(sw["heights_m"] + [sw["base_height_m"]]) >= lowest:
+        raise sec.error("heights_m", f"heights must stay below the lowest LED ({lowest:g} m)")
+    sec.finish()
+    return sw
+
+
+def sweep_poses(sw: dict, seed: int) -> list:
+    """Poses of a one-axis-at-a-time sweep: (axis, value, (x, y, z, yaw, roll, pitch))."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EE9]))
+    out = []
+
+    def xy():
+        return rng.uniform(-sw["xy_m"], sw["xy_m"], 2)
+
+    for h in sw["heights_m"]:
+        for _ in range(sw["per_value"]):
+            x, y = xy()
+            out.append(("height_m", h, (x, y, h, rng.uniform(0, 360), 0.0, 0.0)))
+    yaws = np.arange(0.0, 360.0, sw["yaw_step_deg"])
+    for yaw in yaws:
+        for _ in range(max(1, sw["per_value"] // 2)):
+            x, y = xy()
+            out.append(("yaw_deg", float(yaw), (x, y, sw["base_height_m"], float(yaw), 0.0, 0.0)))
+    for t in sw["tilts_deg"]:
+        for _ in range(sw["per_value"]):
+            x, y = xy()
+            a = rng.uniform(0, 2 * math.pi)
+            out.append(("tilt_deg", t, (x, y, sw["base_height_m"], rng.uniform(0, 360), t * math.cos(a),
+                                        t * math.sin(a))))
+    return out
+
+
+def _sweep_dataset(ds: DatasetConfig, sw: dict) -> DatasetConfig:
+    poses = sweep_poses(sw, ds.seed)
+    listed = tuple(tuple(float(v) for v in p) for _, _, p in poses)
+    ps = dataclasses.replace(ds.poses, mode="list", poses=listed)
+    return dataclasses.replace(ds, poses=ps, frames=len(listed) * ds.frames_per_pose)
+
+
+# -- running ---------------------------------------------------------------------------
+
+FIX_COLUMNS = ["scenario", "frame", "pose_index", "grid_ix", "grid_iy", "grid_iz", "repeat", "true_x_m", "true_y_m",
+               "true_z_m", "true_yaw_deg", "true_roll_deg", "true_pitch_deg", "solver", "status", "reason",
+               "x_m", "y_m", "z_m", "yaw_deg", "error_3d_m", "error_2d_m", "error_z_m", "yaw_error_deg",
+               "residual_px", "n_detected", "true_ids", "ids_used", "ids_correct", "t_detect_s", "t_classify_s",
+               "t_solve_s", "t_fix_s"]
+
+
+def _wrap(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
+    """Render and locate one shard of a scenario; return its fix rows (writes nothing)."""
+    from . import backend
+    from .locate import load_model, locate_detailed
+    from .solver import solve_pose
+
+    ds = run.dataset
+    scene = ds.scene  # the nominal scene: what the user's map and calibration say
+    model = load_model(run.model, scene)
+    rows = []
+    for i, frame in render_shard_frames(ds, shard):
+        p = i // ds.frames_per_pose
+        spec = pose_spec(ds, p)
+        truth = spec.pose
+        true_ids = sorted(led["id"] for led in frame.labels["leds"] if led["visible"])
+        res = locate_detailed(frame.codes, scene, model, method="exact")
+        base_t = res.t_detect_s + res.t_classify_s
+        g = spec.grid_point or (None, None, None, None)
+        pairs = [(x.led_id, x.center_px) for x in res.identified]
+        led_map = scene.led_map()
+        for solver in run.solvers:
+            if solver == "exact":
+                fix, t_solve = res.fix, res.t_solve_s
+            else:
+                import time
+                method = "exact" if solver == "exact+imu" else solver
+                gravity = (truth.roll_deg, truth.pitch_deg) if solver == "exact+imu" else None
+                t0 = time.perf_counter()
+                fix = solve_pose(pairs, led_map, scene.camera, method=method, gravity=gravity)
+                t_solve = time.perf_counter() - t0
+            row = {"scenario": run.name, "frame": i, "pose_index": p, "grid_ix": g[0], "grid_iy": g[1],
+                   "grid_iz": g[2], "repeat": g[3], "true_x_m": truth.position_m[0], "true_y_m": truth.position_m[1],
+                   "true_z_m": truth.position_m[2], "true_yaw_deg": truth.yaw_deg % 360.0,
+                   "true_roll_deg": truth.roll_deg, "true_pitch_deg": truth.pitch_deg, "solver": solver,
+                   "status": fix.status, "reason": fix.reason, "n_detected": len(res.detections),
+                   "true_ids": " ".join(map(str, true_ids)),
+                   "ids_used": " ".join(map(str, fix.leds_used)),
+                   "t_detect_s": res.t_detect_s, "t_classify_s": res.t_classify_s, "t_solve_s": t_solve,
+                   "t_fix_s": base_t + t_solve}
+            # An ID is right when the classifier's label matches the LED detected there.
+            row["ids_correct"] = int(_ids_correct(res, frame.labels))
+            if fix.ok:
+                e = np.asarray(fix.position_m) - truth.position_m
+                row.update({"x_m": fix.position_m[0], "y_m": fix.position_m[1], "z_m": fix.position_m[2],
+                            "yaw_deg": fix.yaw_deg, "error_3d_m": float(np.linalg.norm(e)),
+                            "error_2d_m": float(np.hypot(e[0], e[1])), "error_z_m": float(e[2]),
+                            "yaw_error_deg": abs(_wrap(fix.yaw_deg - truth.yaw_deg)), "residual_px": fix.residual_px})
+            rows.append(row)
+    return {"shard": shard, "files": {}, "rows": rows, "variant": backend.active_variant()}
+
+
+def _ids_correct(res, labels) -> bool:
+    vis = [led for led in labels["leds"] if led["visible"] and led["pixel"] is not None]
+    if not res.identified:
+        return False
+    for ident in res.identified:
+        u, v = ident.center_px
+        near = min(vis, key=lambda led: (led["pixel"][0] - u) ** 2 + (led["pixel"][1] - v) ** 2, default=None)
+        if near is None or near["id"] != ident.led_id:
+            return False
+    return True
+
+
+def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None, scheduler: str | None = None,
+                   plots: bool = True) -> dict:
+    """Run (or resume) every scenario, then write fixes, summary and figures; return the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    for run in exp.scenarios:
+        timings[run.name] = execute_shards(run, out / "scenarios" / run.name, run_experiment_shard, "experiment",
+                                           workers or run.dataset.workers,
+                                           scheduler if scheduler is not None else run.dataset.scheduler)
+    rows = []
+    for run in exp.scenarios:
+        d = out / "scenarios" / run.name
+        for s in range(run.n_shards):
+            rows += json.loads(shard_manifest_path(d, s).read_text())["rows"]
+    atomic_write_bytes(out / "fixes.csv", _rows_csv(rows))
+    summary = summarize(exp, rows)
+    if exp.budget and any(r.dataset.perturb.any for r in exp.scenarios) and exp.sweep is None:
+        summary["error_budget"] = error_budget(exp)
+    atomic_write_bytes(out / "summary.json", json_bytes(summary))
+    atomic_write_bytes(out / "summary.md", summary_markdown(exp, summary).encode())
+    atomic_write_bytes(out / "timing.json", json_bytes(timings))
+    if plots:
+        from .plots import experiment_figures, sweep_figures
+        if exp.sweep is not None:
+            sweep_figures(exp, rows, out)
+        else:
+            experiment_figures(exp, rows, out)
+    return summary
+
+
+def _rows_csv(rows: list) -> bytes:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, FIX_COLUMNS, lineterminator="\n", extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (repr(v) if isinstance(v, float) else ("" if v is None else v)) for k, v in r.items()})
+    return buf.getvalue().encode()
+
+
+# -- summaries -------------------------------------------------------------------------
+
+def _stats(vals) -> dict:
+    a = np.asarray([v for v in vals if v is not None], float)
+    if a.size == 0:
+        return {"mean": None, "median": None, "p90": None, "max": None, "n": 0}
+    return {"mean": float(a.mean()), "median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
+            "max": float(a.max()), "n": int(a.size)}
+
+
+def summarize(exp: Experiment, rows: list) -> dict:
+    """Statistics per scenario and solver (m, deg, s), per height, failures explained."""
+    out = {"experiment": exp.name, "paper": PAPER, "scenarios": {}}
+    for run in exp.scenarios:
+        sc = {"description": run.description, "frames": run.frames,
+              "perturb": dataclasses.asdict(run.dataset.perturb), "solvers": {}}
+        for solver in run.solvers:
+            rs = [r for r in rows if r["scenario"] == run.name and r["solver"] == solver]
+            ok = [r for r in rs if r["status"] == "ok"]
+            fails = {}
+            for r in rs:
+                if r["status"] != "ok":
+                    fails[r["reason"]] = fails.get(r["reason"], 0) + 1
+            st = {
+                "fixes": len(rs), "ok": len(ok), "failed": len(rs) - len(ok),
+                "failure_reasons": dict(sorted(fails.items(), key=lambda kv: -kv[1])),
+                "error_3d_m": _stats(r["error_3d_m"] for r in ok),
+                "error_2d_m": _stats(r["error_2d_m"] for r in ok),
+                "error_z_m": _stats(abs(r["error_z_m"]) for r in ok),
+                "yaw_error_deg": _stats(r["yaw_error_deg"] for r in ok),
+                "residual_px": _stats(r["residual_px"] for r in ok),
+                "time_per_fix_s": _stats(r["t_fix_s"] for r in rs),
+                "id_accuracy": (sum(r["ids_correct"] for r in rs) / len(rs)) if rs else None,
+                "fraction_3d_below_3cm": (sum(1 for r in ok if r["error_3d_m"] < 0.03) / len(rs)) if rs else None,
+            }
+            heights = sorted({round(r["true_z_m"], 6) for r in rs}) if len({round(r["true_z_m"], 6) for r in rs}) <= 16 \
+                else []
+            st["per_height"] = {f"{h:g}": {"error_3d_m": _stats(r["error_3d_m"] for r in ok
+                                                                if round(r["true_z_m"], 6) == h),
+                                           "error_2d_m": _stats(r["error_2d_m"] for r in ok
+                                                                if round(r["true_z_m"], 6) == h)}
+                                for h in heights}
+            sc["solvers"][solver] = st
+        out["scenarios"][run.name] = sc
+    return out
+
+
+def error_budget(exp: Experiment, solver: str = "exact") -> dict:
+    """Geometric error budget: each as-built error term alone, on the experiment's poses.
+
+    The LED centres are projected exactly (cv2.projectPoints) from the perturbed
+    rig and solved with the nominal map and intrinsics, so each term's effect is
+    isolated from detection noise; the rendered scenarios give the end-to-end figures.
+    """
+    from .solver import solve_pose
+
+    out = {}
+    for run in exp.scenarios:
+        pt = run.dataset.perturb
+        if not pt.any:
+            continue
+        terms = {"all": pt}
+        for f in dataclasses.fields(pt):
+            if getattr(pt, f.name):
+                terms[f.name] = Perturbation(**{f.name: getattr(pt, f.name)})
+        res = {}
+        for term, p in terms.items():
+            ds = dataclasses.replace(run.dataset, perturb=p)
+            errs = []
+            scene = ds.scene
+            for k in range(ds.n_poses):
+                spec = pose_spec(ds, k)
+                obs = []
+                for led, nominal in zip(spec.leds, spec.map_leds):
+                    if spec.camera.to_camera(np.asarray(led.position_m)[None], spec.pose)[0, 2] <= 0:
+                        continue
+                    uv = spec.camera.project(np.asarray(led.position_m)[None], spec.pose)[0]
+                    obs.append((nominal.id, tuple(uv)))
+                fix = solve_pose(obs, scene.led_map(), scene.camera, method=solver)
+                if fix.ok:
+                    errs.append(float(np.linalg.norm(np.asarray(fix.position_m) - spec.pose.position_m)))
+            res[term] = {"spread": dataclasses.asdict(p), "error_3d_m": _stats(errs)}
+        singles = {k: v for k, v in res.items() if k != "all" and v["error_3d_m"]["mean"] is not None}
+        dominant = max(singles, key=lambda k: singles[k]["error_3d_m"]["mean"]) if singles else None
+        out[run.name] = {"solver": solver, "terms": res, "dominant_term": dominant}
+    return out
+
+
+def _cm(v):
+    return "-" if v is None else f"{100 * v:.2f}"
+
+
+def summary_markdown(exp: Experiment, s: dict) -> str:
+    lines = [f"# {exp.name}", "", exp.description or "", "",
+             "Errors in cm (3-D and horizontal), yaw error in degrees, time per fix in ms "
+             "(detection + classification + solve, one core of this machine).", ""]
+    lines += ["| scenario | solver | fixes ok | 3-D mean | 3-D median | 3-D p90 | 3-D max | 2-D mean | 2-D max | "
+              "yaw mean (deg) | yaw max (deg) | ID acc. | < 3 cm | ms/fix mean | ms/fix median |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, sc in s["scenarios"].items():
+        for solver, st in sc["solvers"].items():
+            e3, e2, y, t = st["error_3d_m"], st["error_2d_m"], st["yaw_error_deg"], st["time_per_fix_s"]
+            lines.append(f"| {name} | {solver} | {st['ok']}/{st['fixes']} | {_cm(e3['mean'])} | {_cm(e3['median'])} | "
+                         f"{_cm(e3['p90'])} | {_cm(e3['max'])} | {_cm(e2['mean'])} | {_cm(e2['max'])} | "
+                         f"{_f(y['mean'], 3)} | {_f(y['max'], 3)} | {_pct(st['id_accuracy'])} | "
+                         f"{_pct(st['fraction_3d_below_3cm'])} | {_f(t['mean'], 3, 1e3)} | {_f(t['median'], 3, 1e3)} |")
+    p = s["paper"]
+    lines += [f"| paper (Guan et al. 2019) | double-light | 384 | {_cm(p['mean_error_3d_m'])} | - | < 3 (90 %) | "
+              f"{_cm(p['max_error_3d_m'])} | - | - | - | - | - | 90 % | {p['time_per_fix_s'] * 1e3:.2f} | - |", ""]
+    for name, sc in s["scenarios"].items():
+        for solver, st in sc["solvers"].items():
+            if not st["per_height"]:
+                continue
+            lines += [f"## {name} / {solver}: per camera height", "",
+                      "| height (m) | 3-D mean | 3-D median | 3-D p90 | 3-D max | 2-D mean | 2-D median | 2-D p90 | 2-D max |",
+                      "|---|---|---|---|---|---|---|---|---|"]
+            for h, hs in st["per_height"].items():
+                a, b = hs["error_3d_m"], hs["error_2d_m"]
+                lines.append(f"| {h} | {_cm(a['mean'])} | {_cm(a['median'])} | {_cm(a['p90'])} | {_cm(a['max'])} | "
+                             f"{_cm(b['mean'])} | {_cm(b['median'])} | {_cm(b['p90'])} | {_cm(b['max'])} |")
+            if st["failed"]:
+                lines += ["", f"Failed fixes: {st['failed']}: " +
+                          "; ".join(f"{n} x {r}" for r, n in st["failure_reasons"].items())]
+            lines.append("")
+    if "error_budget" in s:
+        for name, b in s["error_budget"].items():
+            lines += [f"## Error budget ({name}, {b['solver']} solver, exact projections)", "",
+                      "| term | spread (1 sigma) | 3-D mean | 3-D p90 | 3-D max |", "|---|---|---|---|---|"]
+            for term, t in b["terms"].items():
+                spread = ", ".join(f"{k}={v:g}" for k, v in t["spread"].items() if v)
+                e = t["error_3d_m"]
+                lines.append(f"| {term} | {spread} | {_cm(e['mean'])} | {_cm(e['p90'])} | {_cm(e['max'])} |")
+            lines += ["", f"Dominant term: **{b['dominant_term']}**.", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _f(v, nd, scale=1.0):
+    return "-" if v is None else f"{v * scale:.{nd}f}"
+
+
+def _pct(v):
+    return "-" if v is None else f"{100 * v:.1f} %"
+
+
+# -- CLI -------------------------------------------------------------------------------
+
+def _cmd_experiment(args) -> int:
+    from .cli import _existing_file
+
+    exp = load_experiment(_existing_file(args.config, "EXPERIMENT.toml"))
+    if args.workers is not None and args.workers < 1:
+        raise VlpSimError("--workers must be at least 1")
+    summary = run_experiment(exp, args.out, args.workers, args.scheduler)
+    print(summary_markdown(exp, summary).split("\n## ")[0])
+    return 0
+
+
+@command
+def _register(sub) -> None:
+    p = sub.add_parser("experiment", help="run an experiment (render, locate, summarise, plot)")
+    p.add_argument("config", metavar="EXPERIMENT.toml")
+    p.add_argument("--out", required=True, help="output folder (re-run the same command to resume)")
+    p.add_argument("--workers", type=int, help="local worker processes")
+    p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT")
+    p.set_defaults(func=_cmd_experiment)
+
+
+__all__ = ["load_experiment", "run_experiment", "summarize", "error_budget", "sweep_poses"]

@@ -1,0 +1,175 @@
+"""Figures of experiments and sweeps (matplotlib, written as PNG).
+
+The paper's Figures 9-12: true against estimated positions per height (3-D and
+horizontal views), mean error against height, error CDF and error histogram.
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .io import atomic_write_bytes
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    # Fixed metadata keeps the PNG bytes reproducible.
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    _plt().close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _ok(rows, scenario, solver):
+    return [r for r in rows if r["scenario"] == scenario and r["solver"] == solver and r["status"] == "ok"]
+
+
+def experiment_figures(exp, rows: list, out: Path) -> list:
+    """Write fig09-fig12 for every scenario (the 'exact' solver, or the first one)."""
+    plt = _plt()
+    written = []
+    scen = [r.name for r in exp.scenarios]
+    solvers = list(exp.scenarios[0].solvers)
+    main_solver = "exact" if "exact" in solvers else solvers[0]
+    for sc in scen:
+        ok = _ok(rows, sc, main_solver)
+        if not ok:
+            continue
+        heights = sorted({round(r["true_z_m"], 6) for r in ok})
+        # Fig. 9: 3-D view (top row) and horizontal view (bottom row) per height.
+        fig = plt.figure(figsize=(4.0 * len(heights), 8.0))
+        for k, h in enumerate(heights):
+            rs = [r for r in ok if round(r["true_z_m"], 6) == h]
+            t = np.array([[r["true_x_m"], r["true_y_m"], r["true_z_m"]] for r in rs])
+            e = np.array([[r["x_m"], r["y_m"], r["z_m"]] for r in rs])
+            ax = fig.add_subplot(2, len(heights), k + 1, projection="3d")
+            ax.scatter(*(100 * t.T), c="tab:blue", marker="o", s=30, label="true")
+            ax.scatter(*(100 * e.T), c="tab:red", marker="x", s=20, label="estimated")
+            ax.set_xlabel("x (cm)")
+            ax.set_ylabel("y (cm)")
+            ax.set_zlabel("z (cm)")
+            ax.set_zlim(100 * h - 10, 100 * h + 10)
+            ax.set_title(f"({'abcdefgh'[k]}) height {100 * h:.0f} cm")
+            if k == 0:
+                ax.legend(loc="upper left", fontsize=8)
+            ax2 = fig.add_subplot(2, len(heights), len(heights) + k + 1)
+            ax2.scatter(100 * t[:, 0], 100 * t[:, 1], c="tab:blue", marker="o", s=40, label="true")
+            ax2.scatter(100 * e[:, 0], 100 * e[:, 1], c="tab:red", marker="x", s=20, label="estimated")
+            ax2.set_aspect("equal")
+            ax2.set_xlim(-40, 40)
+            ax2.set_ylim(-40, 40)
+            ax2.grid(alpha=0.3)
+            ax2.set_xlabel("x (cm)")
+            ax2.set_ylabel("y (cm)")
+            ax2.set_title(f"({'efghijkl'[k]}) horizontal view, {100 * h:.0f} cm")
+        fig.suptitle(f"Fig. 9 - positioning results ({sc}, {main_solver} solver)")
+        p = out / f"fig09_positions_{sc}.png"
+        _save(fig, p)
+        written.append(p)
+
+    # Fig. 10: mean error against height, every scenario and solver.
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for sc in scen:
+        for solver in solvers:
+            ok = _ok(rows, sc, solver)
+            if not ok:
+                continue
+            hs = sorted({round(r["true_z_m"], 6) for r in ok})
+            m = [np.mean([r["error_3d_m"] for r in ok if round(r["true_z_m"], 6) == h]) for h in hs]
+            ax.plot(100 * np.array(hs), 100 * np.array(m), "o-", label=f"{sc} / {solver}")
+    ax.axhline(1.99, color="k", ls="--", lw=1, label="paper: mean 1.99 cm")
+    ax.set_xlabel("camera height (cm)")
+    ax.set_ylabel("mean 3-D error (cm)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("Fig. 10 - positioning error against height")
+    p = out / "fig10_error_vs_height.png"
+    _save(fig, p)
+    written.append(p)
+
+    # Fig. 11: CDF of the 3-D error.
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for sc in scen:
+        for solver in solvers:
+            ok = _ok(rows, sc, solver)
+            if not ok:
+                continue
+            e = np.sort([100 * r["error_3d_m"] for r in ok])
+            ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{sc} / {solver}")
+    ax.axvline(3.0, color="k", ls="--", lw=1, label="paper: 90 % < 3 cm")
+    ax.axvline(3.85, color="grey", ls=":", lw=1, label="paper: max 3.85 cm")
+    ax.set_xscale("log")
+    ax.set_xlabel("3-D positioning error (cm)")
+    ax.set_ylabel("CDF")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("Fig. 11 - CDF of the positioning error")
+    p = out / "fig11_error_cdf.png"
+    _save(fig, p)
+    written.append(p)
+
+    # Fig. 12: histogram, one panel per scenario (main solver).
+    fig, axes = plt.subplots(1, len(scen), figsize=(5 * len(scen), 3.8), squeeze=False)
+    for ax, sc in zip(axes[0], scen):
+        ok = _ok(rows, sc, main_solver)
+        if ok:
+            e = np.array([100 * r["error_3d_m"] for r in ok])
+            ax.hist(e, bins=30, color="tab:blue", edgecolor="white")
+            ax.axvline(e.mean(), color="tab:red", label=f"mean {e.mean():.2f} cm")
+            ax.axvline(1.99, color="k", ls="--", lw=1, label="paper mean 1.99 cm")
+            ax.legend(fontsize=7)
+        ax.set_xlabel("3-D positioning error (cm)")
+        ax.set_ylabel("fixes")
+        ax.set_title(f"Fig. 12 - {sc} / {main_solver}")
+    p = out / "fig12_error_histogram.png"
+    _save(fig, p)
+    written.append(p)
+    return written
+
+
+def sweep_figures(exp, rows: list, out: Path) -> list:
+    """Error against height, yaw and tilt (median and p90 per value, each solver)."""
+    plt = _plt()
+    from .experiment import sweep_poses
+
+    written = []
+    for run in exp.scenarios:
+        axes_of = {i: (a, v) for i, (a, v, _) in enumerate(sweep_poses(exp.sweep, run.dataset.seed))}
+        for axis, label, unit in (("height_m", "camera height", "m"), ("yaw_deg", "yaw", "deg"),
+                                  ("tilt_deg", "unknown camera tilt", "deg")):
+            fig, ax = plt.subplots(figsize=(6.5, 4))
+            for solver in run.solvers:
+                rs = [r for r in rows if r["scenario"] == run.name and r["solver"] == solver
+                      and axes_of[r["pose_index"]][0] == axis]
+                vals = sorted({axes_of[r["pose_index"]][1] for r in rs})
+                med, p90, fail = [], [], []
+                for v in vals:
+                    e = [r["error_3d_m"] for r in rs if axes_of[r["pose_index"]][1] == v and r["status"] == "ok"]
+                    n = sum(1 for r in rs if axes_of[r["pose_index"]][1] == v)
+                    med.append(100 * np.median(e) if e else np.nan)
+                    p90.append(100 * np.percentile(e, 90) if e else np.nan)
+                    fail.append(n - len(e))
+                line, = ax.plot(vals, med, "o-", label=f"{solver} median")
+                ax.plot(vals, p90, "--", color=line.get_color(), alpha=0.7, label=f"{solver} p90")
+                for v, m, f in zip(vals, med, fail):
+                    if f:
+                        ax.annotate(f"{f} failed", (v, m if np.isfinite(m) else 1.0), fontsize=6)
+            ax.set_yscale("log")
+            ax.set_xlabel(f"{label} ({unit})")
+            ax.set_ylabel("3-D error (cm)")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7)
+            ax.set_title(f"{exp.name} / {run.name}: error against {label}")
+            p = out / f"error_vs_{axis.split('_')[0]}_{run.name}.png"
+            _save(fig, p)
+            written.append(p)
+    return written
