@@ -1,0 +1,436 @@
+"""LED detection: centre and stripe accuracy, robustness, both rolling axes, input checks.
+
+Most tests use ``synth``, a closed-form frame: an area-antialiased disc (8 x 8
+supersampling on the rim) whose every row is scaled by the exact rolling-shutter
+PWM weight of :meth:`vlp_sim.led.LedProfile.row_weights`, over a 2 DN ambient,
+with Poisson shot noise (39 e-/DN, i.e. a 10 000 e- well at 255 DN) and 3 e- read
+noise, at the renderer's bright level of 0.8 x full scale (204 DN). One slow test
+runs the Mitsuba renderer on the paper's rig and checks against its labels.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+import vlp_sim as v
+from vlp_sim.config import VlpSimError
+from vlp_sim.detection import FEATURES_EXTENDED, FEATURES_PAPER, LedObservation, detect_leds
+from vlp_sim.led import LedProfile
+
+T_ROW = 1e-5  # s; only the ratio of times to T_ROW matters for the synthetic frames
+
+
+def disc_coverage(shape, u, v_, radius, ss=8):
+    """Fraction (0-1) of each pixel covered by a disc centred at (u, v_) (px, OpenCV centres)."""
+    H, W = shape
+    cov = np.zeros(shape)
+    u0, u1 = max(int(math.floor(u - radius - 1)), 0), min(int(math.ceil(u + radius + 1)), W - 1)
+    v0, v1 = max(int(math.floor(v_ - radius - 1)), 0), min(int(math.ceil(v_ + radius + 1)), H - 1)
+    if u1 < u0 or v1 < v0:
+        return cov
+    yy, xx = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+    d = np.hypot(xx - u, yy - v_)
+    c = (d < radius - 0.75).astype(float)
+    rim = np.abs(d - radius) <= 0.75     # only rim pixels need supersampling
+    sub = (np.arange(ss) + 0.5) / ss - 0.5
+    sy = yy[rim][:, None, None] + sub[None, :, None]
+    sx = xx[rim][:, None, None] + sub[None, None, :]
+    c[rim] = ((sx - u) ** 2 + (sy - v_) ** 2 <= radius * radius).mean(axis=(1, 2))
+    cov[v0:v1 + 1, u0:u1 + 1] = c
+    return cov
+
+
+def synth(shape, leds, *, exposure_rows=2.5, bg=2.0, level=204.0, seed=0, noise=True, full=255,
+          dtype=np.uint8, electrons_per_dn=39.0):
+    """A rolling-shutter frame of round PWM LEDs (rolling axis: rows).
+
+    ``leds``: tuples (u, v, radius_px, period_rows, duty[, phase_rows[, level]]).
+    Row r integrates over [r, r + exposure_rows] row times, as DESIGN.md section 4.
+    """
+    rng = np.random.default_rng(seed)
+    img = np.full(shape, float(bg))
+    r = np.arange(shape[0])
+    for led in leds:
+        u, v_, radius, period, duty = led[:5]
+        phase = led[5] if len(led) > 5 else 0.0
+        lv = led[6] if len(led) > 6 else level
+        w = LedProfile(0, 1.0 / (period * T_ROW), duty).row_weights(r * T_ROW, exposure_rows * T_ROW, phase * T_ROW)
+        img += lv * w[:, None] * disc_coverage(shape, u, v_, radius)
+    if noise:
+        e = rng.poisson(img * electrons_per_dn) + rng.normal(0.0, 3.0, shape)
+        img = e / electrons_per_dn
+    return np.clip(np.round(img), 0, full).astype(dtype)
+
+
+def nearest(obs, u, v_):
+    d = [math.hypot(o.center_px[0] - u, o.center_px[1] - v_) for o in obs]
+    k = int(np.argmin(d))
+    return obs[k], d[k]
+
+
+def confident(obs, c=0.5):
+    return [o for o in obs if o.confidence >= c]
+
+
+# ----------------------------------------------------------------------- accuracy
+
+
+def test_centre_and_period_accuracy_random_discs():
+    """80 random LEDs: 15-80 px across, 8-60 row periods, duty 0.2-0.8, any phase and sub-pixel centre."""
+    rng = np.random.default_rng(7)
+    cerr, perr, shown = [], [], 0
+    for i in range(80):
+        radius, period, duty = rng.uniform(7.5, 40), rng.uniform(8, 60), rng.uniform(0.2, 0.8)
+        u, v_ = rng.uniform(60, 100), rng.uniform(60, 100)
+        phase = rng.uniform(0, period)
+        img = synth((160, 160), [(u, v_, radius, period, duty, phase)], seed=i)
+        # The LED must show at least one full-level line to be "visible".
+        w = LedProfile(0, 1 / (period * T_ROW), duty).row_weights(np.arange(160) * T_ROW, 2.5 * T_ROW, phase * T_ROW)
+        rows_in = np.abs(np.arange(160) - v_) < radius - 2
+        if not np.any(w[rows_in] > 0.9):
+            continue
+        shown += 1
+        obs = detect_leds(img)
+        assert len(obs) >= 1, f"LED {i} (r={radius:.1f}, P={period:.1f}, D={duty:.2f}) not found"
+        o, d = nearest(obs, u, v_)
+        cerr.append(d)
+        if o.stripe_period_rows > 0:
+            perr.append(abs(o.stripe_period_rows / period - 1))
+        if o.confidence >= 0.6:
+            # A confident detection must be right: 0.3 px is the requirement.
+            assert d <= 0.3, (i, d, o)
+        assert len(confident(obs, 0.3)) <= 1, obs
+    assert shown >= 60
+    # Measured: median ~0.015 px; the requirement is 0.3 px.
+    assert np.median(cerr) <= 0.1
+    assert np.percentile(cerr, 90) <= 0.3
+    # Periods are measured whenever >= 3 edges lie in the disc: most LEDs here.
+    # Measured median ~1e-4; the requirement is 1 %.
+    assert len(perr) >= 0.4 * shown
+    assert np.median(perr) <= 0.002
+    assert max(perr) <= 0.02
+
+
+def test_duty_ratio_is_blur_free():
+    """50 % crossings: bright width = D P exactly while D P and (1 - D) P exceed the 2.5-row blur."""
+    for duty in (0.2, 0.35, 0.5, 0.65, 0.8):
+        img = synth((200, 200), [(100.3, 99.6, 45.0, 30.0, duty, 7.0)], seed=3)
+        (o,) = detect_leds(img)
+        assert o.stripe_period_rows == pytest.approx(30.0, rel=2e-3)
+        assert o.duty_ratio == pytest.approx(duty, abs=0.01)
+        # 90 rows of disc, 30-row period: 3 or 4 bright stripes.
+        assert o.bright_stripes in (3, 4)
+        assert o.confidence > 0.8
+
+
+@pytest.mark.slow
+def test_rendered_frames_match_labels(paper_scene, paper_renderer):
+    """The paper's rig rendered at several heights, yaws and one tilt (Mitsuba, ~10 s)."""
+    poses = [v.Pose.from_degrees(0.0, 0.0, 0.0, 0.0), v.Pose.from_degrees(-0.3, 0.1, 0.2, 90.0),
+             v.Pose.from_degrees(0.1, 0.3, 0.1, 200.0), v.Pose.from_degrees(0.3, -0.3, 0.3, 300.0, 3.0, -2.0)]
+    cerr, perr, derr = [], [], []
+    for i, pose in enumerate(poses):
+        bases = paper_renderer.bases(pose, seed=1, pose_index=i)
+        for j in range(3):  # new PWM phases: the stripes move, the centre must not
+            frame = paper_renderer.frame(bases, seed=1, frame_index=j)
+            obs = detect_leds(frame.codes)
+            leds = [led for led in frame.labels["leds"] if led["visible"]]
+            assert len(leds) == 2
+            # Every LED found, and nothing else that claims to be one (the walls they
+            # light are striped too, at ~10 % of their level).
+            assert len(confident(obs)) == 2, obs
+            for led in leds:
+                o, d = nearest(obs, *led["pixel"])
+                cerr.append(d)
+                perr.append(abs(o.stripe_period_rows / led["stripe_period_rows"] - 1))
+                derr.append(abs(o.duty_ratio - led["duty"]))
+                assert o.confidence > 0.8 and not o.touches_border
+                # ~47-55 px discs: area and radius follow the projected 0.1 m diameter.
+                assert o.radius_px == pytest.approx(0.05 * 937.5 / led["depth_m"], rel=0.05)
+    # Measured: median 0.025 px, max 0.1 px; median period error 1e-4, duty 3e-4.
+    assert np.median(cerr) <= 0.1 and max(cerr) <= 0.3
+    assert np.median(perr) <= 0.002 and max(perr) <= 0.01
+    assert np.median(derr) <= 0.01
+
+
+# --------------------------------------------------------------- false positives
+
+
+def test_no_led_no_detection():
+    rng = np.random.default_rng(1)
+    assert detect_leds(np.zeros((480, 640), np.uint8)) == []
+    noise = np.clip(rng.normal(20, 5, (480, 640)), 0, 255).astype(np.uint8)
+    assert detect_leds(noise) == []
+    shot = rng.poisson(2.0, (480, 640)).astype(np.uint8)
+    shot[rng.integers(0, 480, 30), rng.integers(0, 640, 30)] = 255  # hot pixels
+    assert detect_leds(shot) == []
+    assert detect_leds(np.full((300, 400), 0.3, np.float32)) == []
+
+
+def test_unstriped_blobs_are_dropped_or_flagged():
+    rng = np.random.default_rng(2)
+    yy, xx = np.mgrid[0:200, 0:200]
+    # A specular reflection: soft-edged, no stripes -> dropped.
+    blob = 2 + 180 * np.exp(-((xx - 100.0) ** 2 + (yy - 100.0) ** 2) / (2 * 15.0 ** 2))
+    assert detect_leds(np.clip(rng.poisson(blob * 39) / 39, 0, 255).astype(np.uint8)) == []
+    # A sharp 120 px disc without stripes: no PWM LED of a supported period (<= 150
+    # rows) can light 120 rows at once... unless its bright stripe is longer, so it
+    # is kept but flagged.
+    disc = 2 + 180 * disc_coverage((300, 300), 150.2, 149.7, 60)
+    (o,) = detect_leds(np.clip(rng.poisson(disc * 39) / 39, 0, 255).astype(np.uint8))
+    assert o.confidence < 0.3 and o.stripe_period_rows == 0.0 and o.bright_stripes == 1
+    # A 15 px disc without stripes may be an LED smaller than one stripe period:
+    # kept, centred, moderate confidence, no period.
+    small = 2 + 180 * disc_coverage((100, 100), 50.2, 49.7, 7.5)
+    (o,) = detect_leds(np.clip(rng.poisson(small * 39) / 39, 0, 255).astype(np.uint8))
+    assert 0.3 <= o.confidence < 0.6 and o.stripe_period_rows == 0.0
+    assert math.hypot(o.center_px[0] - 50.2, o.center_px[1] - 49.7) < 0.3
+
+
+def test_lit_wall_next_to_led_is_not_an_led():
+    """A striped glow at 10 % of the LED's level beside it (the renderer's walls)."""
+    img = synth((200, 240), [(90.3, 100.4, 27.5, 25.0, 0.5, 4.0)], seed=4).astype(float)
+    rng = np.random.default_rng(4)
+    w = LedProfile(0, 1 / (25.0 * T_ROW), 0.5).row_weights(np.arange(200) * T_ROW, 2.5 * T_ROW, 4.0 * T_ROW)
+    yy, xx = np.mgrid[0:200, 0:240]
+    glow = 20.0 * np.exp(-((xx - 160.0) ** 2) / (2 * 12.0 ** 2)) * (np.abs(yy - 100) < 50) * w[:, None]
+    img = np.clip(img + rng.poisson(glow * 39) / 39, 0, 255).astype(np.uint8)
+    obs = detect_leds(img)
+    assert len(obs) == 1
+    assert math.hypot(obs[0].center_px[0] - 90.3, obs[0].center_px[1] - 100.4) < 0.3
+
+
+# ------------------------------------------------------------------- hard cases
+
+
+def test_saturated_led_with_blooming():
+    lin = synth((200, 200), [(100.3, 99.6, 27.5, 25.0, 0.5, 3.0, 600.0)], seed=5, full=10 ** 6, dtype=np.float64)
+    # Charge above full well spills into neighbours (Gaussian, 2 px); then the ADC clips.
+    bloom = 0.5 * cv2.GaussianBlur(np.maximum(lin - 255.0, 0.0), (0, 0), 2.0)
+    img = np.clip(lin + bloom, 0, 255).astype(np.uint8)
+    assert (img == 255).sum() > 1000
+    (o,) = detect_leds(img)
+    assert math.hypot(o.center_px[0] - 100.3, o.center_px[1] - 99.6) < 0.3
+    assert o.stripe_period_rows == pytest.approx(25.0, rel=0.01)
+    assert o.radius_px == pytest.approx(27.5, abs=1.0)   # blooming widens it a little
+    assert o.duty_ratio > 0.5   # clipped ramps widen the bright stripes: documented bias
+    assert o.confidence > 0.6
+
+
+@pytest.mark.parametrize("where", ["left", "top", "bottom-right"])
+def test_led_cut_by_border(where):
+    u, v_ = {"left": (10.3, 99.6), "top": (100.3, 5.2), "bottom-right": (195.1, 196.3)}[where]
+    img = synth((200, 200), [(u, v_, 27.5, 25.0, 0.5, 3.0)], seed=6)
+    obs = detect_leds(img)
+    assert len(obs) == 1
+    o = obs[0]
+    assert o.touches_border
+    assert o.confidence < 0.6   # halved for the cut
+    assert 0 <= o.bbox[0] <= o.bbox[2] <= 199 and 0 <= o.bbox[1] <= o.bbox[3] <= 199
+    # The fit extrapolates the rim: still within a pixel when half the disc shows.
+    assert math.hypot(o.center_px[0] - u, o.center_px[1] - v_) < 1.0
+    assert o.radius_px == pytest.approx(27.5, abs=1.0)
+
+
+def test_led_mostly_outside_does_not_crash():
+    img = synth((200, 200), [(100.3, -20.2, 27.5, 25.0, 0.5, 3.0)], seed=6)
+    for o in detect_leds(img):
+        assert o.touches_border and o.confidence < 0.3
+
+
+def test_two_leds_close_together():
+    # 3 px apart horizontally, different codes.
+    a, b = (70.2, 100.3, 27.5, 25.0, 0.5, 3.0), (70.2 + 55 + 3, 101.1, 27.5, 16.7, 0.3, 8.0)
+    obs = detect_leds(synth((200, 200), [a, b], seed=7))
+    assert len(obs) == 2
+    for led, o in zip(sorted([a, b], key=lambda t: t[0]), sorted(obs, key=lambda o: o.center_px[0])):
+        assert math.hypot(o.center_px[0] - led[0], o.center_px[1] - led[1]) < 0.3
+        assert o.stripe_period_rows == pytest.approx(led[3], rel=0.01)
+        assert o.duty_ratio == pytest.approx(led[4], abs=0.02)
+    # 4 px apart along the rolling axis, same code: their bands overlap in u.
+    a, b = (100.2, 70.3, 27.5, 25.0, 0.5, 3.0), (101.2, 70.3 + 55 + 4, 27.5, 25.0, 0.5, 3.0)
+    obs = detect_leds(synth((300, 200), [a, b], seed=8))
+    assert len(obs) == 2
+    for led, o in zip([a, b], obs):   # sorted by v
+        assert math.hypot(o.center_px[0] - led[0], o.center_px[1] - led[1]) < 0.3
+
+
+def test_dim_led_next_to_a_bright_one():
+    """Uneven brightness: a 30 % LED 6 px from a full one is found too."""
+    a, b = (70.2, 100.3, 27.5, 25.0, 0.5, 3.0), (70.2 + 55 + 6, 100.3, 20.0, 16.7, 0.3, 8.0, 0.3 * 204)
+    obs = detect_leds(synth((200, 200), [a, b], seed=9))
+    assert len(obs) == 2
+    o, d = nearest(obs, b[0], b[1])
+    assert d < 0.3 and o.stripe_period_rows == pytest.approx(16.7, rel=0.01)
+
+
+@pytest.mark.parametrize("period", [4.0, 4.3, 8.0])
+def test_small_led_15px(period):
+    img = synth((120, 120), [(60.3, 58.7, 7.5, period, 0.5, 1.3)], seed=3)
+    (o,) = detect_leds(img)
+    assert math.hypot(o.center_px[0] - 60.3, o.center_px[1] - 58.7) < 0.3
+    assert o.radius_px == pytest.approx(7.5, abs=0.3)
+    assert o.stripe_period_rows == pytest.approx(period, rel=0.01)
+    assert o.confidence > 0.6
+
+
+def test_small_led_long_period_has_no_period():
+    # 15 px disc, 150-row period: inside one bright stripe -> no stripes at all.
+    img = synth((120, 120), [(60.3, 58.7, 7.5, 150.0, 0.5, 0.0)], seed=3)
+    (o,) = detect_leds(img)
+    assert o.stripe_period_rows == 0.0 and o.bright_stripes == 1 and o.duty_ratio == 1.0
+    assert 0.3 <= o.confidence < 0.6
+    assert math.hypot(o.center_px[0] - 60.3, o.center_px[1] - 58.7) < 0.3
+    f = o.features("extended")
+    assert np.all(np.isfinite(f)) and f[3] == 0.0 and f[5] == 0.0 and f[6] == 0.0
+
+
+@pytest.mark.parametrize("period,duty", [(4.2, 0.5), (150.0, 0.3)])
+def test_large_led_600px(period, duty):
+    img = synth((700, 700), [(350.4, 349.6, 300.0, period, duty, 17.0)], seed=4)
+    (o,) = detect_leds(img)
+    assert math.hypot(o.center_px[0] - 350.4, o.center_px[1] - 349.6) < 0.1
+    assert o.radius_px == pytest.approx(300.0, abs=0.2)
+    assert o.area_px == pytest.approx(math.pi * 300.0 ** 2, rel=2e-3)
+    assert o.stripe_period_rows == pytest.approx(period, rel=1e-3)
+    # 600 rows / period bright stripes (+1 for a partial one).
+    assert abs(o.bright_stripes - 600 / period) <= 1.5
+    if period > 10:
+        assert o.duty_ratio == pytest.approx(duty, abs=0.01)
+    else:
+        # D P = 2.1 rows < 2.5 rows of exposure blur: the bright stripe never reaches
+        # its full level, and the half-level width is the blur, 2.5 / 4.2 = 0.595.
+        assert o.duty_ratio == pytest.approx(2.5 / 4.2, abs=0.02)
+
+
+# ---------------------------------------------------------------- formats, axes
+
+
+def test_columns_axis_is_the_transpose():
+    img = synth((200, 300), [(100.2, 70.3, 27.5, 25.0, 0.5, 3.0), (200.7, 120.3, 20.0, 16.7, 0.3, 3.0)], seed=8)
+    rows = detect_leds(img)
+    cols = detect_leds(np.ascontiguousarray(img.T), rolling_axis="columns")
+    view = detect_leds(img.T, rolling_axis="columns")   # a non-contiguous view works too
+    assert len(rows) == len(cols) == len(view) == 2
+    cols = sorted(cols, key=lambda o: o.center_px[1])
+    for a, b, c in zip(rows, cols, sorted(view, key=lambda o: o.center_px[1])):
+        assert b == c
+        assert b.center_px == pytest.approx(a.center_px[::-1], abs=1e-9)
+        assert b.bbox == (a.bbox[1], a.bbox[0], a.bbox[3], a.bbox[2])
+        for f in ("area_px", "duty_ratio", "stripe_period_rows", "confidence", "radius_px"):
+            assert getattr(b, f) == pytest.approx(getattr(a, f), abs=1e-9)
+        assert b.bright_stripes == a.bright_stripes and b.touches_border == a.touches_border
+    # Read with the wrong axis, the stripes run across the lines: no confident LED.
+    assert all(o.stripe_period_rows == 0.0 for o in detect_leds(img, rolling_axis="columns"))
+
+
+def test_results_sorted_by_v_then_u():
+    leds = [(150.3, 40.2, 15, 20, 0.5, 1), (50.3, 80.4, 15, 20, 0.5, 1), (100.1, 150.3, 15, 20, 0.5, 5),
+            (180.2, 150.1, 15, 20, 0.5, 5)]
+    obs = detect_leds(synth((220, 220), leds, seed=10))
+    keys = [(o.center_px[1], o.center_px[0]) for o in obs]
+    assert keys == sorted(keys)
+    assert [round(o.center_px[0]) for o in obs] == [150, 50, 180, 100]
+
+
+def test_uint16_and_float_inputs():
+    ref = (100.3, 99.6, 27.5, 25.0, 0.5, 3.0)
+    img16 = synth((200, 200), [ref[:6] + (0.8 * 65535,)], seed=9, full=65535, dtype=np.uint16,
+                  electrons_per_dn=10000 / 65535)
+    img12 = synth((200, 200), [ref[:6] + (0.8 * 4095,)], seed=9, full=4095, dtype=np.uint16,
+                  electrons_per_dn=10000 / 4095)
+    for img in (img16, img12, (img12 / 4095.0).astype(np.float32), img12 / 4095.0):
+        (o,) = detect_leds(img)
+        assert math.hypot(o.center_px[0] - 100.3, o.center_px[1] - 99.6) < 0.1
+        assert o.stripe_period_rows == pytest.approx(25.0, rel=0.002)
+        assert o.duty_ratio == pytest.approx(0.5, abs=0.01)
+
+
+def test_bgr_jpeg_round_trip():
+    leds = [(100.3, 99.6, 27.5, 25.0, 0.5, 3.0), (230.8, 140.1, 20.0, 16.7, 0.3, 6.0)]
+    grey = synth((260, 300), leds, seed=10)
+    bgr = cv2.merge([grey, grey, grey])
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    dec = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    assert dec.shape == (260, 300, 3) and not np.array_equal(dec[:, :, 0], grey)   # lossy
+    obs = detect_leds(dec)
+    assert len(obs) == 2
+    for led in leds:
+        o, d = nearest(obs, led[0], led[1])
+        assert d < 0.3
+        assert o.stripe_period_rows == pytest.approx(led[3], rel=0.01)
+        assert o.duty_ratio == pytest.approx(led[4], abs=0.03)
+        assert o.confidence > 0.6
+    # BGRA and single-channel 3-D arrays are grey too.
+    assert len(detect_leds(cv2.cvtColor(dec, cv2.COLOR_BGR2BGRA))) == 2
+    assert len(detect_leds(grey[:, :, None])) == 2
+
+
+def test_features():
+    (o,) = detect_leds(synth((200, 200), [(100.3, 99.6, 27.5, 25.0, 0.5, 3.0)], seed=11))
+    p = o.features()
+    assert p.shape == (len(FEATURES_PAPER),) and p.dtype == np.float64
+    assert list(p) == [o.area_px, o.bright_stripes, o.duty_ratio]
+    e = o.features("extended")
+    assert e.shape == (len(FEATURES_EXTENDED),)
+    assert e[3] == o.stripe_period_rows and e[4] == o.radius_px
+    assert e[5] == pytest.approx(1 / 25.0, rel=0.01) and e[6] == 1.0
+    with pytest.raises(VlpSimError, match="kind"):
+        o.features("other")
+    assert isinstance(o, LedObservation) and o.bbox == tuple(int(b) for b in o.bbox)
+
+
+def test_min_max_diameter():
+    img = synth((200, 300), [(60.2, 100.3, 7.5, 8.0, 0.5, 3.0), (200.2, 100.3, 40.0, 25.0, 0.5, 3.0)], seed=12)
+    assert len(detect_leds(img)) == 2
+    (o,) = detect_leds(img, min_diameter_px=20)
+    assert o.radius_px == pytest.approx(40.0, abs=0.3)
+    (o,) = detect_leds(img, max_diameter_px=30)
+    assert o.radius_px == pytest.approx(7.5, abs=0.3)
+
+
+def test_explicit_threshold():
+    img = synth((200, 200), [(100.3, 99.6, 27.5, 25.0, 0.5, 3.0, 30.0)], seed=13)   # a dim LED: 30 DN
+    assert len(detect_leds(img)) == 1
+    assert detect_leds(img, threshold=40) == []   # above its bright level: nothing to find
+    (o,) = detect_leds(img, threshold=8)
+    assert math.hypot(o.center_px[0] - 100.3, o.center_px[1] - 99.6) < 0.3
+
+
+# ------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("image,match", [
+    (np.zeros((0, 10), np.uint8), "empty"),
+    (np.zeros((4, 4, 4, 4), np.uint8), "2-D"),
+    (np.zeros(10, np.uint8), "2-D"),
+    (np.zeros((10, 10, 2), np.uint8), "channels"),
+    (np.zeros((10, 10), bool), "dtype"),
+    (np.zeros((10, 10), np.complex64), "dtype"),
+    (np.zeros((10, 10), np.int64), "dtype"),
+    (np.full((10, 10), np.nan, np.float32), "NaN"),
+    (np.array([[0.0, np.inf]]), "NaN"),
+    ([[0, 1], [2, 3]], "numpy array"),
+])
+def test_bad_input(image, match):
+    with pytest.raises(VlpSimError, match=match) as exc:
+        detect_leds(image)
+    assert "\n" not in str(exc.value)
+
+
+def test_bad_parameters_and_tiny_images():
+    img = np.zeros((20, 20), np.uint8)
+    with pytest.raises(VlpSimError, match="rolling_axis"):
+        detect_leds(img, rolling_axis="diagonal")
+    with pytest.raises(VlpSimError, match="diameter"):
+        detect_leds(img, min_diameter_px=50, max_diameter_px=10)
+    with pytest.raises(VlpSimError, match="threshold"):
+        detect_leds(img, threshold=float("nan"))
+    assert detect_leds(np.zeros((1, 1), np.uint8)) == []
+    assert detect_leds(np.full((1, 1), 255, np.uint8)) == []
+    assert detect_leds(np.full((1, 7), 255, np.uint8)) == []
+    assert detect_leds(np.full((3, 3), 1.0)) == []

@@ -1,0 +1,921 @@
+"""Finding rolling-shutter LED images and measuring their stripes (DESIGN.md section 6, steps 1-3).
+
+A PWM-driven round LED seen by a rolling-shutter sensor is a disc cut into bright
+and dark bands across the rolling axis: every readout line ("row" below, whatever
+the rolling axis) carries one on-fraction ``w(r)`` of the LED's light. This module
+turns a frame into one :class:`LedObservation` per LED image:
+
+1. **Candidates** (whole frame, one cheap pass): pixels above a noise-based
+   threshold are collected with ``cv2.compare`` + ``cv2.findNonZero`` (about the
+   cost of one ``cv2.threshold``) and clustered on a 16 x 16 px grid. Clusters
+   whose extents overlap across the lines and lie less than a dark stripe apart
+   along the rolling axis are joined: the bands of one LED are separated by dark
+   stripes up to ~150 lines long.
+2. **Bands** (full resolution, inside each candidate's window only): threshold at
+   half of the window's own bright level (never an absolute level: an LED lights
+   the wall next to it at up to ~10 % of its brightness), label the bright bands.
+3. **Grouping**: bands whose cross-line extents overlap are merged into one LED
+   when the edge points of both fit one circle (and the dark gaps between bands
+   repeat, as a PWM period does); two LEDs side by side never share a band.
+4. **Disc fit**: per line, sub-pixel 50 % crossings of the line's own plateau
+   level give the left/right chord ends; a circle (and, when it fits clearly
+   better, an ellipse) through them gives the centre of the *whole* disc, even
+   where its top or bottom lies in a dark stripe.
+5. **Stripes**: the on-fraction profile (chord-interior mean per line over the
+   plateau level) is cut at 0.5; rising and falling crossings, with sub-line
+   interpolation, are fitted jointly as ``a + k P`` and ``a + k P + W``: ``P`` is
+   the stripe period, ``W / P`` the duty ratio. The exposure blur (a ramp of
+   ``T_exp / T_row`` lines) is symmetric, so the 50 % crossings are blur-free.
+
+Everything is computed in a "rolling frame" in which stripes are horizontal
+(the image itself for ``rolling_axis="rows"``, its transpose for ``"columns"``)
+and mapped back at the end, so the two axes give exactly transposed results.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .config import VlpSimError
+
+__all__ = ["LedObservation", "detect_leds", "FEATURES_PAPER", "FEATURES_EXTENDED"]
+
+#: Names of :meth:`LedObservation.features` columns for ``kind="paper"``.
+FEATURES_PAPER = ("area_px", "bright_stripes", "duty_ratio")
+#: Names of :meth:`LedObservation.features` columns for ``kind="extended"``.
+FEATURES_EXTENDED = FEATURES_PAPER + ("stripe_period_rows", "radius_px", "stripe_frequency_per_row",
+                                      "period_measured")
+
+_CELL_BITS = 4
+_CELL = 1 << _CELL_BITS  # candidate clustering grid (16 px)
+_MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
+_MAX_POINTS = 2_000_000  # beyond this many bright pixels, cluster from a block-reduced mask instead
+_WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
+_STEPS = np.arange(_WALK + 1)
+_BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
+_PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
+
+
+@dataclass(frozen=True)
+class LedObservation:
+    """One LED image found in a frame.
+
+    Coordinates follow OpenCV: pixel (0, 0) is centred at (u, v) = (0.0, 0.0),
+    u to the right, v down.
+
+    Attributes
+    ----------
+    center_px : tuple of float
+        (u, v) of the centre of the whole filled LED disc (px), from the disc/ellipse
+        fit to the chord ends; not the centroid of the bright stripes.
+    bbox : tuple of int
+        (u0, v0, u1, v1): inclusive pixel bounds of the fitted disc, clipped to the image.
+    area_px : float
+        Area of the fitted (whole) disc, ``pi a b`` (px^2); for a disc cut by the
+        border this is the area of the whole fitted disc, not of its visible part.
+    bright_stripes : int
+        Number of bright stripes crossing the region (partial ones at the disc's
+        top and bottom included).
+    duty_ratio : float
+        Bright fraction along the rolling axis, in [0, 1]: ``W / P`` from the stripe
+        edges when the period is measured (blur-free), else the fraction of the
+        disc's lines brighter than half the plateau.
+    stripe_period_rows : float
+        Stripe period in lines along the rolling axis (sub-line precision); 0.0 when
+        it cannot be measured: fewer than three stripe edges inside the disc (an
+        LED image shorter than about one period), or edges that do not repeat.
+    confidence : float
+        In [0, 1]. Roughly: >= 0.6 a striped LED with a measured period and a good
+        disc fit; 0.3-0.6 stripes seen but no period (one or two edges), or a sharp
+        disc without stripes small enough to fit inside one bright stripe
+        (an LED smaller than a stripe period); < 0.3 probably not an LED (soft edges
+        such as a wall lit by an LED, a poor disc fit, an unstriped disc too large
+        for any supported period). Halved when the disc is cut by the border.
+    touches_border : bool
+        The region reaches the image border or the fitted disc extends past it.
+    radius_px : float
+        Fitted disc radius (px); for an ellipse, ``sqrt(a b)``.
+    """
+
+    center_px: tuple
+    bbox: tuple
+    area_px: float
+    bright_stripes: int
+    duty_ratio: float
+    stripe_period_rows: float
+    confidence: float
+    touches_border: bool
+    radius_px: float
+
+    def features(self, kind: str = "paper") -> np.ndarray:
+        """Feature vector for the LED-ID classifier.
+
+        Parameters
+        ----------
+        kind : {"paper", "extended"}
+            ``"paper"``: the paper's three, ``[area_px, bright_stripes, duty_ratio]``
+            (px^2, count, fraction). ``"extended"`` appends
+
+            - ``stripe_period_rows`` (lines): does not change with distance;
+            - ``radius_px`` (px): scale of the image, pairs with the stripe count;
+            - ``stripe_frequency_per_row`` = 1 / period (1/line, 0.0 when the period
+              is unknown): proportional to the PWM frequency, so linear classifiers
+              separate frequencies evenly;
+            - ``period_measured`` (1.0 or 0.0): whether the two period columns hold a
+              measurement, so a classifier can discount the zeros.
+
+        Returns
+        -------
+        ndarray of float64, shape (3,) or (7,)
+            In the order of :data:`FEATURES_PAPER` / :data:`FEATURES_EXTENDED`.
+        """
+        base = [self.area_px, float(self.bright_stripes), self.duty_ratio]
+        if kind == "paper":
+            return np.array(base, float)
+        if kind == "extended":
+            p = self.stripe_period_rows
+            return np.array(base + [p, self.radius_px, 1.0 / p if p > 0 else 0.0, 1.0 if p > 0 else 0.0], float)
+        raise VlpSimError(f"features: kind must be 'paper' or 'extended', got {kind!r}")
+
+
+# --------------------------------------------------------------------------- input
+
+
+def _as_grey(image) -> tuple[np.ndarray, float]:
+    """Validate ``image`` and return a 2-D grey array (uint8, uint16 or float32) and its full scale."""
+    if not isinstance(image, np.ndarray):
+        raise VlpSimError(f"detect_leds: image must be a numpy array, got {type(image).__name__}")
+    if image.size == 0:
+        raise VlpSimError(f"detect_leds: image is empty (shape {image.shape})")
+    if image.ndim not in (2, 3):
+        raise VlpSimError(f"detect_leds: image must be 2-D (grey) or 3-D (H x W x 3 BGR), got shape {image.shape}")
+    if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
+        raise VlpSimError(f"detect_leds: a 3-D image needs 1, 3 (BGR) or 4 (BGRA) channels, got {image.shape[2]}")
+    dt = image.dtype
+    if dt not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise VlpSimError(f"detect_leds: unsupported dtype {dt} (use uint8, uint16, float32 or float64)")
+    img = image
+    if dt.kind == "f":
+        if not np.isfinite(img).all():
+            raise VlpSimError("detect_leds: float image contains NaN or infinite values")
+        if dt == np.float64:
+            img = img.astype(np.float32)
+    if img.ndim == 3:
+        if img.shape[2] == 1:
+            img = img[:, :, 0]
+        else:
+            code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+            img = cv2.cvtColor(np.ascontiguousarray(img), code)
+    if img.strides[1] != img.itemsize:
+        # cv2 needs each line contiguous (a column-strided view would be rejected).
+        img = np.ascontiguousarray(img)
+    if img.dtype == np.uint8:
+        full = 255.0
+    elif img.dtype == np.uint16:
+        # 16-bit containers often hold 10/12/14-bit codes: take the smallest usual
+        # ADC depth that holds the frame's maximum, so noise floors scale with it.
+        m = float(cv2.minMaxLoc(img)[1])
+        full = next(float(2 ** b - 1) for b in (8, 10, 12, 14, 16) if m <= 2 ** b - 1)
+    else:
+        full = 1.0
+    return img, full
+
+
+# ----------------------------------------------------------------------- geometry
+
+
+def _fit_ellipse(x: np.ndarray, y: np.ndarray):
+    """Direct least-squares ellipse (Fitzgibbon's method in Halir and Flusser's stable form).
+
+    Returns
+    -------
+    (conic, cx, cy, a, b, rms) or None
+        ``conic`` = (A, B, C, D, E, F) of ``A x^2 + B x y + C y^2 + D x + E y + F = 0``
+        in pixel coordinates; centre (px); semi-axes a >= b (px); rms Sampson
+        distance of the points (px).
+    """
+    mx, my = x.mean(), y.mean()
+    s = max(float(np.abs(x - mx).max()), float(np.abs(y - my).max()), 1e-9)
+    xs, ys = (x - mx) / s, (y - my) / s
+    D1 = np.stack([xs * xs, xs * ys, ys * ys], 1)
+    D2 = np.stack([xs, ys, np.ones_like(xs)], 1)
+    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    try:
+        T = -np.linalg.solve(S3, S2.T)
+        M = S1 + S2 @ T
+        M = np.array([M[2] / 2, -M[1], M[0] / 2])
+        _, V = np.linalg.eig(M)
+    except np.linalg.LinAlgError:
+        return None
+    V = np.real(V)
+    ok = np.nonzero(4 * V[0] * V[2] - V[1] ** 2 > 0)[0]
+    if ok.size == 0:
+        return None
+    A, B, C = V[:, ok[0]]
+    Dn, En, Fn = T @ V[:, ok[0]]
+    # Undo the normalisation x = mx + s xs.
+    A2, B2, C2 = A / s ** 2, B / s ** 2, C / s ** 2
+    D2_ = Dn / s - 2 * A2 * mx - B2 * my
+    E2_ = En / s - 2 * C2 * my - B2 * mx
+    F2_ = Fn + A2 * mx * mx + B2 * mx * my + C2 * my * my - Dn / s * mx - En / s * my
+    det = 4 * A2 * C2 - B2 * B2
+    if not det > 0:
+        return None
+    cx = (B2 * E2_ - 2 * C2 * D2_) / det
+    cy = (B2 * D2_ - 2 * A2 * E2_) / det
+    F0 = A2 * cx * cx + B2 * cx * cy + C2 * cy * cy + D2_ * cx + E2_ * cy + F2_
+    ev = np.linalg.eigvalsh(np.array([[A2, B2 / 2], [B2 / 2, C2]]))
+    if F0 == 0 or np.any(-F0 / ev <= 0):
+        return None
+    ax = np.sqrt(-F0 / ev)
+    val = A2 * x * x + B2 * x * y + C2 * y * y + D2_ * x + E2_ * y + F2_
+    gx, gy = 2 * A2 * x + B2 * y + D2_, B2 * x + 2 * C2 * y + E2_
+    g = np.maximum(np.sqrt(gx * gx + gy * gy), 1e-12)
+    rms = float(np.sqrt(np.mean((val / g) ** 2)))
+    conic = (A2, B2, C2, D2_, E2_, F2_)
+    return conic, float(cx), float(cy), float(ax.max()), float(ax.min()), rms
+
+
+def _chords(shape, rows: np.ndarray):
+    """Left and right ends (px) of the disc's chords on ``rows``; nan outside the disc.
+
+    ``shape`` is ("circle", cx, cy, r) or ("ellipse", conic).
+    """
+    rows = rows.astype(float)
+    if shape[0] == "circle":
+        _, cx, cy, r = shape
+        h2 = r * r - (rows - cy) ** 2
+        h = np.sqrt(np.where(h2 > 0, h2, np.nan))
+        return cx - h, cx + h
+    A, B, C, D, E, F = shape[1]
+    # A x^2 + (B y + D) x + (C y^2 + E y + F) = 0 on each line y.
+    bq = B * rows + D
+    cq = C * rows * rows + E * rows + F
+    disc = bq * bq - 4 * A * cq
+    sq = np.sqrt(np.where(disc > 0, disc, np.nan))
+    x1, x2 = (-bq - sq) / (2 * A), (-bq + sq) / (2 * A)
+    return np.minimum(x1, x2), np.maximum(x1, x2)
+
+
+def _ellipse_extent(conic, cx, cy):
+    """Half-widths (px) of an ellipse's bounding box along x and y."""
+    A, B, C, D, E, F = conic
+    F0 = A * cx * cx + B * cx * cy + C * cy * cy + D * cx + E * cy + F
+    det = 4 * A * C - B * B
+    return math.sqrt(max(-4 * C * F0 / det, 0.0)), math.sqrt(max(-4 * A * F0 / det, 0.0))
+
+
+# ------------------------------------------------------------------ band edges
+
+
+def _solve3(a11, a12, a13, a22, a23, a33, b1, b2, b3):
+    """Solve a symmetric 3 x 3 system by Cramer's rule (no numpy call overhead); None if singular."""
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    if not abs(det) > 1e-12 * max(abs(a11 * a22 * a33), 1e-300):
+        return None
+    c22 = a11 * a33 - a13 * a13
+    c23 = a12 * a13 - a11 * a23
+    c33 = a11 * a22 - a12 * a12
+    return ((c11 * b1 + c12 * b2 + c13 * b3) / det, (c12 * b1 + c22 * b2 + c23 * b3) / det,
+            (c13 * b1 + c23 * b2 + c33 * b3) / det)
+
+
+def _kasa(m):
+    """Kasa circle from accumulated moments.
+
+    Parameters
+    ----------
+    m : sequence of 10 floats
+        Sums over points of (1, x, y, xx, yy, xy, zx, zy, z, zz), z = x^2 + y^2.
+
+    Returns
+    -------
+    cx, cy, r, rms : float
+        Circle (px) and the rms geometric residual (px) estimated from the algebraic
+        one (which is ~2 r times the geometric distance near the circle); r = nan
+        when the points do not fix a circle.
+    """
+    n, sx, sy, sxx, syy, sxy, szx, szy, sz, szz = (float(v) for v in m)
+    if n < 3:
+        return math.nan, math.nan, math.nan, math.inf
+    # Normal equations of z = 2a x + 2b y + c.
+    t = _solve3(sxx, sxy, sx, syy, sy, n, szx, szy, sz)
+    if t is None:
+        return math.nan, math.nan, math.nan, math.inf
+    a, b = 0.5 * t[0], 0.5 * t[1]
+    r2 = t[2] + a * a + b * b
+    if not r2 > 0:
+        return math.nan, math.nan, math.nan, math.inf
+    r = math.sqrt(r2)
+    ssr = max(szz - (t[0] * szx + t[1] * szy + t[2] * sz), 0.0)
+    return a, b, r, math.sqrt(ssr / n) / (2 * r)
+
+
+class _Bands:
+    """The bright bands of one window (components above half its bright level).
+
+    Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px), ``touch``
+    (reaches the image border) and ``mom[k]`` (Kasa moments of its valid edge
+    points). Per edge point (two per line, left then right): ``px``, ``py`` (px),
+    ``ok``, ``slope`` (rim steepness, fraction of the line level per px), ``amp`` (line
+    level above background) and ``band``.
+    """
+
+    __slots__ = ("top", "bottom", "left", "right", "touch", "mom", "px", "py", "ok", "slope", "amp", "band", "n")
+
+
+def _bands(roi, S, bg, lab, pts, edge_valid, origin):
+    """Sub-pixel chord ends of every component of ``lab``, line by line, in one pass.
+
+    Parameters
+    ----------
+    roi : (h, w) float32
+        The window (rolling frame).
+    S : (h + 1, w + 1) float64
+        ``cv2.integral`` of ``roi`` (line sums are differences of it).
+    bg : float
+        Background level of the window.
+    lab : (h, w) int32
+        Component labels of the bright pixels ``pts`` ((n, 2) x, y from ``cv2.findNonZero``).
+    edge_valid : (bool, bool)
+        False where the window's left / right side is the image border (a crossing
+        found there is the border, not the LED's rim).
+    origin : (float, float)
+        Point (x, y) the moments are taken about (keeps them well conditioned).
+
+    Returns
+    -------
+    _Bands or None
+    """
+    H, W = roi.shape
+    xs, ys = pts[:, 0], pts[:, 1]
+    key = lab.ravel().take(ys * W + xs).astype(np.int64) * H + ys
+    order = np.argsort(key, kind="stable")   # findNonZero's row-major order kept within (label, line)
+    key, xs = key[order], xs[order]
+    brk = np.flatnonzero(key[1:] != key[:-1]) + 1
+    first = np.concatenate(([0], brk))
+    last = np.concatenate((brk, [key.size])) - 1
+    kf = key[first]
+    rows, labs = kf % H, kf // H
+    jl, jr = xs[first].astype(np.intp), xs[last].astype(np.intp)
+    lb = np.concatenate(([0], np.flatnonzero(labs[1:] != labs[:-1]) + 1))
+    # Drop specks (noise, hot pixels): fewer than 3 pixels or 2 columns.
+    area = np.add.reduceat(last - first + 1, lb)
+    lo, hi = np.minimum.reduceat(jl, lb), np.maximum.reduceat(jr, lb)
+    good = (area >= 3) & (hi > lo)
+    if not good.all():
+        keep = np.repeat(good, np.diff(np.concatenate((lb, [rows.size]))))
+        rows, labs, jl, jr = rows[keep], labs[keep], jl[keep], jr[keep]
+        if rows.size == 0:
+            return None
+        lb = np.concatenate(([0], np.flatnonzero(labs[1:] != labs[:-1]) + 1))
+        lo, hi = lo[good], hi[good]
+    nr = rows.size
+    n_int = jr - jl - 1
+    # Line level: mean of the chord interior (the end pixels are only partly covered).
+    a_, e_ = np.minimum(jl + 1, W), np.maximum(jr, 1)
+    Sf, i0, i1 = S.ravel(), rows * (W + 1), (rows + 1) * (W + 1)
+    lev = (Sf.take(i1 + e_) - Sf.take(i1 + a_) - Sf.take(i0 + e_) + Sf.take(i0 + a_)) / np.maximum(n_int, 1)
+    amp = np.where(n_int >= 1, lev - bg, 0.0)
+    # Both ends of every line at once (interleaved left, right), walking outwards to
+    # the first pixel under the line's own half level: short or blurred lines sit
+    # below the band threshold, so it can lie a few pixels out.
+    cols = np.empty((nr, 2, _STEPS.size), np.intp)
+    cols[:, 0] = jl[:, None] - _STEPS
+    cols[:, 1] = jr[:, None] + _STEPS
+    cols = cols.reshape(2 * nr, -1)
+    r2 = np.repeat(rows, 2)
+    a2 = np.repeat(amp, 2)
+    thr = bg + 0.5 * a2
+    vals = roi.ravel().take(r2[:, None] * W + np.clip(cols, 0, W - 1))
+    below = (vals < thr[:, None]) | (cols < 0) | (cols >= W)
+    k = np.argmax(below, axis=1)
+    ii = np.arange(2 * nr)
+    vo, vi = vals[ii, k], vals[ii, k - 1]
+    co = cols[ii, k]
+    # Valid: a real crossing inside the window, not at the image border.
+    ok = (k >= 1) & (co >= 0) & (co < W) & (vo < thr) & (a2 > 0)
+    if not edge_valid[0]:
+        ok[0::2] &= co[0::2] > 0
+    if not edge_valid[1]:
+        ok[1::2] &= co[1::2] < W - 1
+    den = np.where(ok, vi - vo, 1.0)
+    frac = np.where(ok, (thr - vo) / den, 0.0).reshape(nr, 2)
+    frac[:, 1] *= -1.0   # left ends step back in (+x) from the outside pixel, right ends in -x
+    x = co + frac.ravel()
+    B = _Bands()
+    B.n = lb.size
+    B.px, B.py, B.ok, B.amp = x, r2.astype(float), ok, a2
+    B.slope = den / np.where(a2 > 0, a2, 1.0)
+    band_of_line = np.zeros(nr, np.intp)
+    band_of_line[lb[1:]] = 1
+    B.band = np.repeat(np.cumsum(band_of_line), 2)
+    B.top = rows[lb].tolist()
+    B.bottom = rows[np.concatenate((lb[1:], [nr])) - 1].tolist()
+    B.left, B.right = lo.tolist(), hi.tolist()
+    B.touch = [bool((not edge_valid[0] and l_ <= 0) or (not edge_valid[1] and h_ >= W - 1))
+               for l_, h_ in zip(B.left, B.right)]
+    # Kasa moments of the valid points, per band, about ``origin``.
+    w = ok.astype(float)
+    u, v = (x - origin[0]) * w, (B.py - origin[1]) * w
+    z = u * u + v * v
+    T = np.empty((10, x.size))
+    T[0], T[1], T[2], T[8] = w, u, v, z
+    np.multiply(u, u, out=T[3])
+    np.multiply(v, v, out=T[4])
+    np.multiply(u, v, out=T[5])
+    np.multiply(z, u, out=T[6])
+    np.multiply(z, v, out=T[7])
+    np.multiply(z, z, out=T[9])
+    B.mom = np.add.reduceat(T, 2 * lb, axis=1).T
+    return B
+
+
+# ------------------------------------------------------------------ one window
+
+
+def _group_bands(B):
+    """Join the bright bands of each LED (module docstring, step 3).
+
+    Returns
+    -------
+    list of (band indices, moments)
+    """
+    order = sorted(range(B.n), key=lambda i: (B.top[i], B.left[i]))
+    groups: list[dict] = []
+    for i in order:
+        placed = False
+        # Groups reaching furthest down first: the band just above is the likeliest partner.
+        for g in sorted(groups, key=lambda g: -g["bottom"]):
+            if B.right[i] < g["left"] or B.left[i] > g["right"]:
+                continue
+            mom = g["mom"] + B.mom[i]
+            cx, cy, r, rms = _kasa(mom)
+            if not math.isfinite(r):
+                continue
+            # Edge noise is ~0.1 px; a wrong union misses by pixels.
+            if rms > max(0.5, 0.012 * r, 2.5 * g["rms"]):
+                continue
+            widest = max(g["widest"], B.right[i] - B.left[i] + 1)
+            if 2 * r < widest - 2.0:
+                continue
+            gaps = g["gaps"] + [max(B.top[i] - g["bottom"] - 1, 0)]
+            if max(gaps) > min(2 * r, _MAX_DARK_GAP):
+                continue
+            gp = [q for q in gaps if q > 0]
+            if len(gp) >= 2 and max(gp) - min(gp) > max(3.0, 0.15 * max(gp)):
+                continue  # the dark stripes of one LED repeat with its period: equal lengths
+            g.update(bands=g["bands"] + [i], mom=mom, widest=widest, gaps=gaps,
+                     left=min(g["left"], B.left[i]), right=max(g["right"], B.right[i]),
+                     bottom=max(g["bottom"], B.bottom[i]), rms=rms if len(g["bands"]) >= 2 else 0.0)
+            placed = True
+            break
+        if not placed:
+            groups.append({"bands": [i], "mom": B.mom[i].copy(), "widest": B.right[i] - B.left[i] + 1,
+                           "gaps": [], "left": B.left[i], "right": B.right[i], "bottom": B.bottom[i], "rms": 0.0})
+    return [g["bands"] for g in groups]
+
+
+def _stripe_fit(p: np.ndarray, rows: np.ndarray):
+    """Period, bright width and edge count from an on-fraction profile.
+
+    Parameters
+    ----------
+    p : array
+        On-fraction per line (bright plateau = 1) on ``rows`` (line indices).
+
+    Returns
+    -------
+    period, width : float
+        Stripe period and bright width at half level (lines); nan when not measurable.
+    n_edges : int
+        Number of half-level crossings inside the disc.
+    """
+    s = p - 0.5
+    idx = np.flatnonzero((s[:-1] * s[1:] < 0) & (rows[1:] - rows[:-1] == 1))
+    ne = int(idx.size)
+    if ne < 3:
+        return math.nan, math.nan, ne
+    s0, s1 = s[idx], s[idx + 1]
+    t = rows[idx] + s0 / (s0 - s1)
+    rising = s1 > 0
+    # Index edges by PWM period: rising edge k at a + k P, the falling edge after it
+    # at a + k P + W (a falling edge before the first rising one has k = -1).
+    k = np.cumsum(rising) - 1.0
+    fall = (~rising).astype(float)
+    nf = float(fall.sum())
+    if nf == 0 or nf == ne:
+        kk = np.arange(ne, dtype=float)
+        kc = kk - kk.mean()
+        P = float(kc @ (t - t.mean()) / (kc @ kc))
+        return (P if P > 1.0 else math.nan), math.nan, ne
+    # Normal equations of t = a + P k + W fall.
+    sk, skk, skf = float(k.sum()), float(k @ k), float(k @ fall)
+    sol = _solve3(float(ne), sk, nf, skk, skf, nf, float(t.sum()), float(k @ t), float(fall @ t))
+    if sol is None:
+        return math.nan, math.nan, ne
+    a0, P, Wd = sol
+    res = a0 + P * k + Wd * fall - t
+    if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(float(res @ res) / ne) > max(0.75, 0.1 * P):
+        return math.nan, math.nan, ne
+    return P, Wd, ne
+
+
+def _refine_circle(x, y, cx, cy, r, iters=1):
+    """Geometric Gauss-Newton steps from a Kasa circle.
+
+    Returns
+    -------
+    cx, cy, r, rms, gain : float
+        Circle and rms residual (px); ``gain`` = sqrt(tr of the centre block of
+        (J^T J)^-1): the centre's standard error is ``gain`` times the edge noise.
+        Short arcs (a disc mostly hidden in a dark stripe) have a large gain.
+    """
+    n = float(x.size)
+    gain = math.inf
+    for it in range(iters + 1):
+        du, dv = x - cx, y - cy
+        d = np.sqrt(du * du + dv * dv)
+        if d.min() < 1e-9:
+            break
+        ca, cb = du / d, dv / d
+        res = d - r
+        sa, sb = float(ca.sum()), float(cb.sum())
+        a11, a12, a22 = float(ca @ ca), float(ca @ cb), float(cb @ cb)
+        if it == iters:
+            c11, c22 = a22 * n - sb * sb, a11 * n - sa * sa
+            det = a11 * c11 + a12 * (sa * sb - a12 * n) + sa * (a12 * sb - sa * a22)
+            if det > 0:
+                gain = math.sqrt(max(c11 + c22, 0.0) / det)
+            return float(cx), float(cy), float(r), float(math.sqrt(res @ res / n)), gain
+        step = _solve3(a11, a12, sa, a22, sb, n, float(ca @ res), float(cb @ res), float(res.sum()))
+        if step is None:
+            break
+        cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+    du, dv = x - cx, y - cy
+    res = np.sqrt(du * du + dv * dv) - r
+    return float(cx), float(cy), float(r), float(math.sqrt(res @ res / n)), gain
+
+
+def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
+    """Disc fit and stripe features of one group of bands; None when it is no LED."""
+    lut = np.zeros(B.n, bool)
+    lut[idx] = True
+    sel = B.ok & lut[B.band]
+    x, y = B.px[sel], B.py[sel]
+    if x.size < 4:
+        return None
+    # Rim width (px, ~1.5 for a sharp antialiased disc, ~2.5 sigma under Gaussian
+    # optical blur): a reflection or a lit wall ramps over much of its radius.
+    sl = B.slope[sel]
+    edge_w = 1.0 / max(float(np.partition(sl, sl.size // 2)[sl.size // 2]), 1e-6)
+    H, W = roi.shape
+    top, bottom = min(B.top[i] for i in idx), max(B.bottom[i] for i in idx)
+    left, right = min(B.left[i] for i in idx), max(B.right[i] for i in idx)
+    widest = max(B.right[i] - B.left[i] + 1 for i in idx)
+    span = bottom - top + 1
+    mom = B.mom[idx].sum(axis=0)
+    cx, cy, r, rms = _kasa(mom)
+    geom_q = 1.0
+    if not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4:
+        # One thin band does not fix the curvature: take its widest chord as the
+        # diameter through its middle, and say so in the confidence.
+        cx, cy, r = 0.5 * (left + right), 0.5 * (top + bottom), 0.5 * widest
+        rms = 0.0
+        geom_q = 0.2
+    else:
+        iters = 1
+        if edge_w > _BLURRED:
+            # Optical blur along the rolling axis mixes each line with its neighbours,
+            # so lines on a stripe's ramp see the chords of the brighter lines next to
+            # them: fit the lines near full level when there are enough of them.
+            amp = B.amp[sel]
+            strong = amp >= 0.9 * float(amp.max())
+            if strong.sum() >= max(8, 0.5 * x.size):
+                x, y, iters = x[strong], y[strong], 2
+        cx, cy, r, rms, gain = _refine_circle(x, y, cx + origin[0], cy + origin[1], r, iters=iters)
+        # Centre standard error from the fit's geometry: edge noise of at least
+        # 0.05 px, plus a bias that grows with the blur. A short arc (most of the
+        # disc in a dark stripe) magnifies both.
+        centre_se = gain * max(rms, 0.05 + 0.05 * max(edge_w - _BLURRED, 0.0))
+        geom_q = 1.0 / (1.0 + (centre_se / 0.25) ** 2)
+    shape = ("circle", cx, cy, r)
+    a_ax = b_ax = ext_c = ext_r = r
+    if geom_q > 0.2 and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
+        # A tilted camera sees an ellipse; take it only when it clearly fits better.
+        el = _fit_ellipse(x, y)
+        if el is not None:
+            conic, ecx, ecy, ea, eb, erms = el
+            if (erms < 0.6 * rms and eb > 0.4 * ea and abs(ecx - cx) < 0.5 * r and abs(ecy - cy) < 0.5 * r
+                    and 0.5 * r < math.sqrt(ea * eb) < 2 * r):
+                shape = ("ellipse", conic)
+                cx, cy, a_ax, b_ax, rms = ecx, ecy, ea, eb, erms
+                r = math.sqrt(ea * eb)
+                ext_c, ext_r = _ellipse_extent(conic, cx, cy)
+    if not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r):
+        return None
+
+    if edge_w > max(6.0, 0.35 * r):
+        return None  # a specular reflection, or a wall lit (and striped) by an LED
+    sharp_lim = max(3.0, 0.2 * r)
+    sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) ** 2
+
+    # On-fraction profile across the disc: mean of the pixels wholly inside the disc
+    # on each line. Near the top and bottom the rim is nearly parallel to the lines
+    # and cuts through the pixels, so take the narrower chord of the line's two
+    # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
+    prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
+    npr = prow.size
+    xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
+    # nan (line outside the disc) propagates through and fails the n >= 2 test.
+    a = np.clip(np.ceil(np.maximum(xl[:npr], xl[npr:]) + 1.0), 0, W)
+    e = np.clip(np.floor(np.minimum(xr[:npr], xr[npr:]) - 1.0) + 1.0, 0, W)
+    n = e - a
+    valid = n >= 2
+    if not valid.any():
+        return None
+    vr, av, ev, nv = prow[valid], a[valid].astype(np.intp), e[valid].astype(np.intp), n[valid]
+    Sf, i0, i1 = S.ravel(), vr * (W + 1), (vr + 1) * (W + 1)
+    lev = (Sf.take(i1 + ev) - Sf.take(i1 + av) - Sf.take(i0 + ev) + Sf.take(i0 + av)) / nv - bg
+    peak = float(lev.max())
+    if peak <= 0:
+        return None
+    hi = lev[lev > 0.5 * peak]
+    plateau = float(np.partition(hi, int(0.8 * (hi.size - 1)))[int(0.8 * (hi.size - 1))])
+    vp = lev / plateau
+    P, Wd, n_edges = _stripe_fit(vp, vr)
+    # Bright stripes: runs of lines covered by the group's bands (caps included).
+    spans = sorted((B.top[i], B.bottom[i]) for i in idx)
+    n_bright, end = 0, -10
+    for t0, t1 in spans:
+        if t0 > end + 1:
+            n_bright += 1
+        end = max(end, t1)
+    duty = Wd / P if math.isfinite(Wd) else float(np.count_nonzero(vp > 0.5)) / vp.size
+    if not math.isfinite(P):
+        P = 0.0
+
+    striped = n_edges >= 1 or n_bright >= 2
+    if P > 0:
+        base = 0.95
+    elif striped:
+        base = 0.55
+    else:
+        # An unstriped disc is an LED only if it fits inside one bright stripe, so its
+        # extent along the rolling axis must stay under the longest supported period.
+        base = 0.45 * min(max(1.0 - 2 * r / 150.0, 0.0), 1.0)
+    fit_q = 1.0 / (1.0 + (rms / max(0.5, 0.02 * r)) ** 2)
+    pts_q = 1.0 if x.size >= 8 else 0.6
+    conf = base * fit_q * sharp_q * pts_q * geom_q
+
+    r0, c0 = box
+    Hi, Wi = img_shape
+    gcx, gcy = cx + c0, cy + r0
+    touch = any(B.touch[i] for i in idx) or (r0 == 0 and top == 0) or (r0 + H == Hi and bottom == H - 1)
+    # The disc itself may run off the image where its rim lies in a dark stripe.
+    touch = bool(touch or gcx - ext_c < -1.0 or gcx + ext_c > Wi or gcy - ext_r < -1.0 or gcy + ext_r > Hi)
+    if touch:
+        conf *= 0.5
+    return {"c": gcx, "r_": gcy, "ext_c": ext_c, "ext_r": ext_r, "area": math.pi * a_ax * b_ax,
+            "stripes": n_bright, "duty": min(max(duty, 0.0), 1.0), "period": float(P),
+            "conf": min(max(conf, 0.0), 1.0), "touch": touch, "radius": float(r)}
+
+
+def _analyse_window(A, box, img_shape, floor, d_min, d_max):
+    """All LEDs in one candidate window of the rolling-frame image ``A``."""
+    r0, r1, c0, c1 = box
+    roi = np.ascontiguousarray(A[r0:r1, c0:c1], dtype=np.float32)
+    H, W = roi.shape
+    if H < 2 or W < 3:
+        return []
+    edge_valid = (c0 > 0, c1 < img_shape[1])
+    ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
+    bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
+    S = cv2.integral(roi, sdepth=cv2.CV_64F)
+    origin = (0.5 * W, 0.5 * H)
+    out = []
+    done = None
+    first = None
+    for _ in range(3):
+        work = roi if done is None else np.where(done, bg, roi)
+        peak = float(work.max())
+        if peak - bg > floor and np.count_nonzero(work > bg + 0.5 * (peak - bg)) < 6:
+            # A few hot pixels set the maximum; along a line the LED is uniform, so a
+            # 1 x 5 mean finds its level without smearing the stripes.
+            peak = float(cv2.blur(work, (5, 1)).max()) if W >= 5 else peak
+        if peak - bg <= floor:
+            break
+        if first is None:
+            first = peak - bg
+        elif peak - bg < _PEEL_FRACTION * first:
+            # What is left is light the LEDs throw on walls next to them (up to ~10 %
+            # of their level), not another LED.
+            break
+        binary = (work > bg + 0.5 * (peak - bg)).view(np.uint8)
+        pts = cv2.findNonZero(binary)
+        if pts is None:
+            break
+        done = binary.astype(bool) if done is None else done | binary.astype(bool)
+        if pts.shape[0] < 3:
+            continue
+        _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+        B = _bands(roi, S, bg, lab, pts.reshape(-1, 2), edge_valid, origin)
+        if B is None:
+            continue
+        for idx in _group_bands(B):
+            m = _measure(B, idx, roi, S, bg, origin, (r0, c0), img_shape, d_min, d_max)
+            if m is None:
+                continue
+            out.append(m)
+            # Blank the found disc (and its blurred rim) before looking for dimmer LEDs.
+            cxl, cyl = m["c"] - c0, m["r_"] - r0
+            rad = max(m["ext_r"], m["ext_c"]) + 3
+            yy0, yy1 = max(int(cyl - rad), 0), min(int(cyl + rad) + 2, H)
+            xx0, xx1 = max(int(cxl - rad), 0), min(int(cxl + rad) + 2, W)
+            if yy1 > yy0 and xx1 > xx0:
+                yy, xx = np.ogrid[yy0:yy1, xx0:xx1]
+                done[yy0:yy1, xx0:xx1] |= (xx - cxl) ** 2 + (yy - cyl) ** 2 <= rad * rad
+    return out
+
+
+# -------------------------------------------------------------------- candidates
+
+
+def _candidates(img, thr, roll_rows: bool, max_gap: int):
+    """Windows (rolling frame: r0, r1, c0, c1) around clusters of pixels above ``thr``."""
+    H, W = img.shape
+    if img.dtype == np.uint8:
+        # Same pass as one cv2.threshold; strictly above thr, as cv2.compare's CMP_GT.
+        mask = cv2.threshold(img, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
+    else:
+        mask = cv2.compare(img, float(thr), cv2.CMP_GT)
+    gh, gw = -(-H // _CELL), -(-W // _CELL)
+    if H * W > 4 * _MAX_POINTS and cv2.countNonZero(mask) > _MAX_POINTS:
+        # Very bright frames: skip the point list (memory), reduce the mask instead.
+        grid = (cv2.resize(mask, (gw, gh), interpolation=cv2.INTER_AREA) > 0).astype(np.uint8)
+    else:
+        pts = cv2.findNonZero(mask)
+        if pts is None:
+            return []
+        pts = pts.reshape(-1, 2)
+        grid = np.zeros((gh, gw), np.uint8)
+        grid[pts[:, 1] >> _CELL_BITS, pts[:, 0] >> _CELL_BITS] = 1
+    n, _, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(grid, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    boxes = []
+    for x, y, w, h, _ in stats[1:].tolist():
+        u0, v0, u1, v1 = x * _CELL, y * _CELL, min((x + w) * _CELL, W), min((y + h) * _CELL, H)
+        # Into the rolling frame: lines (r) along the rolling axis, c across.
+        boxes.append([v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1])
+    Hr, Wr = (H, W) if roll_rows else (W, H)
+    boxes = _merge_boxes(boxes, max_gap)
+    out = []
+    for r0, r1, c0, c1 in boxes:
+        size = max(r1 - r0, c1 - c0)
+        pad_c = 6
+        pad_r = 6 + int(0.25 * size)  # dark caps of the disc along the rolling axis
+        out.append((max(r0 - pad_r, 0), min(r1 + pad_r, Hr), max(c0 - pad_c, 0), min(c1 + pad_c, Wr)))
+    return _merge_boxes([list(b) for b in out], 0)
+
+
+def _merge_boxes(boxes, max_gap):
+    """Union of boxes (r0, r1, c0, c1) that overlap across the lines and lie within ``max_gap`` lines."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        out = []
+        for b in sorted(boxes):
+            for m in out:
+                if b[2] < m[3] and m[2] < b[3] and max(b[0] - m[1], m[0] - b[1]) <= max_gap:
+                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
+                    merged = True
+                    break
+            else:
+                out.append(b)
+        boxes = out
+    return [tuple(int(v) for v in b) for b in boxes]
+
+
+def _noise_threshold(img, full):
+    """Background level, noise sigma and candidate threshold from a sparse sample."""
+    H, W = img.shape
+    step = max(1, int(math.sqrt(H * W / 8000.0)))
+    s = img[::step, ::step].ravel()
+    n = s.size
+    k5, k30 = int(0.05 * (n - 1)), int(0.30 * (n - 1))
+    part = np.partition(s, (k5, k30))
+    p5, p30 = float(part[k5]), float(part[k30])
+    # A low percentile, not the median: a large LED may cover most of a small frame.
+    sigma = (p30 - p5) / 1.12
+    bg = p30
+    floor = 0.04 * full
+    return bg, sigma, bg + max(8.0 * sigma, floor), floor
+
+
+# ------------------------------------------------------------------------- public
+
+
+def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_px: float = 10,
+                max_diameter_px: float = 800, threshold: float | None = None) -> list[LedObservation]:
+    """Find the LED images of a rolling-shutter frame and measure their stripes.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey (H x W) or BGR / BGRA (H x W x 3 / 4) frame: uint8, uint16, or float32 /
+        float64 scaled to [0, 1]. Renderer output and camera frames alike (JPEG noise,
+        blooming, saturation and uneven LED brightness are tolerated).
+    rolling_axis : {"rows", "columns"}
+        ``"rows"``: each image row is read at one time, stripes are horizontal bands;
+        ``"columns"``: each column is, stripes are vertical (transpose semantics: the
+        results are those of the transposed image, transposed back).
+    min_diameter_px, max_diameter_px : float
+        Range of fitted disc diameters (px) kept.
+    threshold : float, optional
+        Absolute candidate threshold in image units (DN, or [0, 1] for floats). By
+        default ``background + max(8 sigma, 4 % of full scale)`` from a sparse sample
+        of the frame (full scale: 255, the smallest of 2^{8,10,12,14,16}-1 holding a
+        uint16 frame's maximum, or 1.0). Only the search uses it: bands are always
+        cut at half of each LED's own bright level.
+
+    Returns
+    -------
+    list of LedObservation
+        Sorted by (v, u) of the centre. Soft-edged blobs without stripes (specular
+        reflections) are dropped; other regions that are probably not LEDs are kept
+        with a confidence below 0.3 (see :class:`LedObservation`).
+
+    Raises
+    ------
+    VlpSimError
+        Empty array, wrong number of dimensions or channels, unsupported dtype,
+        non-finite float values, or bad parameters.
+    """
+    if rolling_axis not in ("rows", "columns"):
+        raise VlpSimError(f"detect_leds: rolling_axis must be 'rows' or 'columns', got {rolling_axis!r}")
+    try:
+        d_min, d_max = float(min_diameter_px), float(max_diameter_px)
+    except (TypeError, ValueError):
+        raise VlpSimError("detect_leds: min_diameter_px and max_diameter_px must be numbers") from None
+    if not (math.isfinite(d_min) and math.isfinite(d_max) and 0 <= d_min <= d_max):
+        raise VlpSimError(f"detect_leds: need 0 <= min_diameter_px <= max_diameter_px, got {d_min}, {d_max}")
+    img, full = _as_grey(image)
+    H, W = img.shape
+    if H < 2 or W < 2:
+        return []
+    bg, sigma, thr, floor = _noise_threshold(img, full)
+    if threshold is not None:
+        try:
+            thr = float(threshold)
+        except (TypeError, ValueError):
+            raise VlpSimError(f"detect_leds: threshold must be a number, got {threshold!r}") from None
+        if not math.isfinite(thr):
+            raise VlpSimError(f"detect_leds: threshold must be finite, got {threshold!r}")
+        floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
+    floor = max(floor, 4.0 * sigma)
+    roll_rows = rolling_axis == "rows"
+    A = img if roll_rows else img.T
+    shape_rf = A.shape
+    max_gap = int(min(_MAX_DARK_GAP, d_max))
+    found = []
+    for box in _candidates(img, thr, roll_rows, max_gap):
+        found.extend(_analyse_window(A, box, shape_rf, floor, d_min, d_max))
+    found = _dedupe(found)
+    obs = []
+    Hr, Wr = shape_rf
+    for m in found:
+        c, r = m["c"], m["r_"]
+        c0 = int(np.clip(math.floor(c - m["ext_c"] + 0.5), 0, Wr - 1))
+        c1 = int(np.clip(math.floor(c + m["ext_c"] + 0.5), 0, Wr - 1))
+        rr0 = int(np.clip(math.floor(r - m["ext_r"] + 0.5), 0, Hr - 1))
+        rr1 = int(np.clip(math.floor(r + m["ext_r"] + 0.5), 0, Hr - 1))
+        if roll_rows:
+            center, bbox = (c, r), (c0, rr0, c1, rr1)
+        else:
+            center, bbox = (r, c), (rr0, c0, rr1, c1)
+        obs.append(LedObservation(
+            center_px=(float(center[0]), float(center[1])), bbox=tuple(int(b) for b in bbox),
+            area_px=float(m["area"]), bright_stripes=int(m["stripes"]), duty_ratio=float(m["duty"]),
+            stripe_period_rows=float(m["period"]), confidence=float(m["conf"]),
+            touches_border=bool(m["touch"]), radius_px=float(m["radius"])))
+    obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
+    return obs
+
+
+def _dedupe(found):
+    """Drop detections whose centre lies inside a more confident one's disc (a blooming
+    halo or a rim found again when dimmer LEDs are searched for)."""
+    found = sorted(found, key=lambda m: -m["conf"])
+    keep = []
+    for m in found:
+        if any((m["c"] - k["c"]) ** 2 + (m["r_"] - k["r_"]) ** 2 < (0.6 * max(k["radius"], m["radius"])) ** 2
+               for k in keep):
+            continue
+        keep.append(m)
+    return keep
