@@ -156,6 +156,66 @@ def test_rendered_frames_match_labels(paper_scene, paper_renderer):
     assert np.median(derr) <= 0.01
 
 
+def ellipse_coverage(shape, u, v_, a, b, theta, ss=6):
+    """Pixel coverage of an ellipse (semi-axes a, b px, a rotated by theta rad from +u)."""
+    H, W = shape
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    cov = np.zeros(shape)
+    c, s = math.cos(theta), math.sin(theta)
+    for dy in (np.arange(ss) + 0.5) / ss - 0.5:
+        for dx in (np.arange(ss) + 0.5) / ss - 0.5:
+            X, Y = xx + dx - u, yy + dy - v_
+            cov += ((X * c + Y * s) / a) ** 2 + ((-X * s + Y * c) / b) ** 2 <= 1.0
+    return cov / ss ** 2
+
+
+@pytest.mark.parametrize("ratio", [0.95, 0.8, 0.7])
+def test_tilted_camera_sees_ellipses(ratio):
+    """A disc seen 18-46 degrees off axis is an ellipse: grouped and fitted as one."""
+    rng = np.random.default_rng(int(ratio * 100))
+    err = []
+    for i in range(6):
+        u, v_ = rng.uniform(95, 105, 2)
+        a, theta = rng.uniform(20, 40), rng.uniform(0, math.pi)
+        period, duty = rng.uniform(12, 40), rng.uniform(0.3, 0.7)
+        w = LedProfile(0, 1 / (period * T_ROW), duty).row_weights(np.arange(200) * T_ROW, 2.5 * T_ROW,
+                                                                  rng.uniform(0, period) * T_ROW)
+        img = 2 + 204 * w[:, None] * ellipse_coverage((200, 200), u, v_, a, ratio * a, theta)
+        img = np.clip(np.round(rng.poisson(img * 39) / 39), 0, 255).astype(np.uint8)
+        obs = detect_leds(img)
+        assert len(obs) == 1, obs
+        err.append(math.hypot(obs[0].center_px[0] - u, obs[0].center_px[1] - v_))
+        assert obs[0].area_px == pytest.approx(math.pi * a * a * ratio, rel=0.02)
+    # Measured: median ~0.015 px.
+    assert np.median(err) <= 0.1
+
+
+def test_optical_blur_of_a_real_lens():
+    """Gaussian blur of sigma 1 px (a focused camera lens) on 30 random LEDs.
+
+    Blur along the rolling axis mixes each line with its neighbours' chords, so the
+    fit keeps the lines near full level. Measured: median 0.015 px, max 0.1 px.
+    """
+    rng = np.random.default_rng(3)
+    err = []
+    for i in range(30):
+        u, v_ = rng.uniform(90, 110, 2)
+        radius, period, duty = rng.uniform(10, 40), rng.uniform(10, 50), rng.uniform(0.3, 0.7)
+        lin = synth((200, 200), [(u, v_, radius, period, duty, rng.uniform(0, period))], noise=False,
+                    dtype=np.float64, full=10 ** 9)
+        lin = cv2.GaussianBlur(lin, (0, 0), 1.0)
+        img = np.clip(np.round(rng.poisson(lin * 39) / 39), 0, 255).astype(np.uint8)
+        obs = detect_leds(img)
+        if not obs:
+            continue   # the LED may lie in a dark stripe
+        o, d = nearest(obs, u, v_)
+        err.append(d)
+        if o.confidence >= 0.6:
+            assert d <= 0.3, (i, d, o)
+    assert len(err) >= 25
+    assert np.median(err) <= 0.1
+
+
 # --------------------------------------------------------------- false positives
 
 

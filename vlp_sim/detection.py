@@ -460,10 +460,16 @@ def _group_bands(B):
             if not math.isfinite(r):
                 continue
             # Edge noise is ~0.1 px; a wrong union misses by pixels.
-            if rms > max(0.5, 0.012 * r, 2.5 * g["rms"]):
-                continue
+            tol = max(0.5, 0.012 * r, 2.5 * g["rms"])
+            half_w = r
+            if rms > tol:
+                # A tilted camera sees an ellipse, which a circle misses by pixels too.
+                el = _group_ellipse(B, g["bands"] + [i]) if len(g["bands"]) + 1 >= 2 else None
+                if el is None or el[5] > tol:
+                    continue
+                rms, half_w = el[5], _ellipse_extent(el[0], el[1], el[2])[0]
             widest = max(g["widest"], B.right[i] - B.left[i] + 1)
-            if 2 * r < widest - 2.0:
+            if 2 * half_w < widest - 2.0:
                 continue
             gaps = g["gaps"] + [max(B.top[i] - g["bottom"] - 1, 0)]
             if max(gaps) > min(2 * r, _MAX_DARK_GAP):
@@ -480,6 +486,20 @@ def _group_bands(B):
             groups.append({"bands": [i], "mom": B.mom[i].copy(), "widest": B.right[i] - B.left[i] + 1,
                            "gaps": [], "left": B.left[i], "right": B.right[i], "bottom": B.bottom[i], "rms": 0.0})
     return [g["bands"] for g in groups]
+
+
+def _group_ellipse(B, idx):
+    """Ellipse through the valid edge points of bands ``idx``; None unless plausible."""
+    lut = np.zeros(B.n, bool)
+    lut[idx] = True
+    sel = B.ok & lut[B.band]
+    if sel.sum() < 12:
+        return None
+    el = _fit_ellipse(B.px[sel], B.py[sel])
+    # A disc tilted by up to ~60 degrees; flatter conics are chance fits.
+    if el is None or el[4] < 0.5 * el[3]:
+        return None
+    return el
 
 
 def _stripe_fit(p: np.ndarray, rows: np.ndarray):
@@ -582,13 +602,12 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     span = bottom - top + 1
     mom = B.mom[idx].sum(axis=0)
     cx, cy, r, rms = _kasa(mom)
-    geom_q = 1.0
-    if not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4:
+    fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
+    if not fitted:
         # One thin band does not fix the curvature: take its widest chord as the
         # diameter through its middle, and say so in the confidence.
         cx, cy, r = 0.5 * (left + right), 0.5 * (top + bottom), 0.5 * widest
-        rms = 0.0
-        geom_q = 0.2
+        rms, gain, geom_q = 0.0, math.inf, 0.2
     else:
         iters = 1
         if edge_w > _BLURRED:
@@ -600,24 +619,27 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             if strong.sum() >= max(8, 0.5 * x.size):
                 x, y, iters = x[strong], y[strong], 2
         cx, cy, r, rms, gain = _refine_circle(x, y, cx + origin[0], cy + origin[1], r, iters=iters)
-        # Centre standard error from the fit's geometry: edge noise of at least
-        # 0.05 px, plus a bias that grows with the blur. A short arc (most of the
-        # disc in a dark stripe) magnifies both.
-        centre_se = gain * max(rms, 0.05 + 0.05 * max(edge_w - _BLURRED, 0.0))
-        geom_q = 1.0 / (1.0 + (centre_se / 0.25) ** 2)
+        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rms) and r > 0):
+            return None
     shape = ("circle", cx, cy, r)
     a_ax = b_ax = ext_c = ext_r = r
-    if geom_q > 0.2 and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
+    if fitted and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
         # A tilted camera sees an ellipse; take it only when it clearly fits better.
         el = _fit_ellipse(x, y)
         if el is not None:
             conic, ecx, ecy, ea, eb, erms = el
-            if (erms < 0.6 * rms and eb > 0.4 * ea and abs(ecx - cx) < 0.5 * r and abs(ecy - cy) < 0.5 * r
+            if (erms < 0.6 * rms and eb > 0.5 * ea and abs(ecx - cx) < 0.5 * r and abs(ecy - cy) < 0.5 * r
                     and 0.5 * r < math.sqrt(ea * eb) < 2 * r):
                 shape = ("ellipse", conic)
                 cx, cy, a_ax, b_ax, rms = ecx, ecy, ea, eb, erms
                 r = math.sqrt(ea * eb)
                 ext_c, ext_r = _ellipse_extent(conic, cx, cy)
+    if fitted:
+        # Centre standard error from the fit's geometry (the circle's, for an ellipse
+        # too): edge noise of at least 0.05 px, plus a bias that grows with the blur.
+        # A short arc (most of the disc in a dark stripe) magnifies both.
+        centre_se = gain * max(rms, 0.05 + 0.05 * max(edge_w - _BLURRED, 0.0))
+        geom_q = 1.0 / (1.0 + (centre_se / 0.25) ** 2)
     if not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r):
         return None
 
@@ -700,15 +722,21 @@ def _analyse_window(A, box, img_shape, floor, d_min, d_max):
     S = cv2.integral(roi, sdepth=cv2.CV_64F)
     origin = (0.5 * W, 0.5 * H)
     out = []
-    done = None
+    free = None     # uint8, 1 where no band or found disc explains the pixel yet
     first = None
     for _ in range(3):
-        work = roi if done is None else np.where(done, bg, roi)
-        peak = float(work.max())
-        if peak - bg > floor and np.count_nonzero(work > bg + 0.5 * (peak - bg)) < 6:
+        peak = float(roi.max()) if free is None else cv2.minMaxLoc(roi, free)[1]
+        binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
+        if free is not None:
+            binary = binary & free
+        if peak - bg > floor and cv2.countNonZero(binary) < 6:
             # A few hot pixels set the maximum; along a line the LED is uniform, so a
             # 1 x 5 mean finds its level without smearing the stripes.
-            peak = float(cv2.blur(work, (5, 1)).max()) if W >= 5 else peak
+            sm = cv2.blur(roi, (5, 1)) if W >= 5 else roi
+            peak = float(sm.max()) if free is None else cv2.minMaxLoc(sm, free)[1]
+            binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
+            if free is not None:
+                binary = binary & free
         if peak - bg <= floor:
             break
         if first is None:
@@ -717,11 +745,10 @@ def _analyse_window(A, box, img_shape, floor, d_min, d_max):
             # What is left is light the LEDs throw on walls next to them (up to ~10 %
             # of their level), not another LED.
             break
-        binary = (work > bg + 0.5 * (peak - bg)).view(np.uint8)
         pts = cv2.findNonZero(binary)
         if pts is None:
             break
-        done = binary.astype(bool) if done is None else done | binary.astype(bool)
+        free = 1 - binary if free is None else free & (1 - binary)
         if pts.shape[0] < 3:
             continue
         _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
@@ -734,13 +761,9 @@ def _analyse_window(A, box, img_shape, floor, d_min, d_max):
                 continue
             out.append(m)
             # Blank the found disc (and its blurred rim) before looking for dimmer LEDs.
-            cxl, cyl = m["c"] - c0, m["r_"] - r0
             rad = max(m["ext_r"], m["ext_c"]) + 3
-            yy0, yy1 = max(int(cyl - rad), 0), min(int(cyl + rad) + 2, H)
-            xx0, xx1 = max(int(cxl - rad), 0), min(int(cxl + rad) + 2, W)
-            if yy1 > yy0 and xx1 > xx0:
-                yy, xx = np.ogrid[yy0:yy1, xx0:xx1]
-                done[yy0:yy1, xx0:xx1] |= (xx - cxl) ** 2 + (yy - cyl) ** 2 <= rad * rad
+            centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
+            cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
     return out
 
 
@@ -891,10 +914,11 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_p
     Hr, Wr = shape_rf
     for m in found:
         c, r = m["c"], m["r_"]
-        c0 = int(np.clip(math.floor(c - m["ext_c"] + 0.5), 0, Wr - 1))
-        c1 = int(np.clip(math.floor(c + m["ext_c"] + 0.5), 0, Wr - 1))
-        rr0 = int(np.clip(math.floor(r - m["ext_r"] + 0.5), 0, Hr - 1))
-        rr1 = int(np.clip(math.floor(r + m["ext_r"] + 0.5), 0, Hr - 1))
+        # Pixel i covers [i - 0.5, i + 0.5): the pixels the disc's extent reaches.
+        c0 = min(max(math.floor(c - m["ext_c"] + 0.5), 0), Wr - 1)
+        c1 = min(max(math.floor(c + m["ext_c"] + 0.5), 0), Wr - 1)
+        rr0 = min(max(math.floor(r - m["ext_r"] + 0.5), 0), Hr - 1)
+        rr1 = min(max(math.floor(r + m["ext_r"] + 0.5), 0), Hr - 1)
         if roll_rows:
             center, bbox = (c, r), (c0, rr0, c1, rr1)
         else:
