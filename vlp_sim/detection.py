@@ -6,30 +6,51 @@ the rolling axis) carries one on-fraction ``w(r)`` of the LED's light. This modu
 turns a frame into one :class:`LedObservation` per LED image:
 
 1. **Candidates** (whole frame, one cheap pass): pixels above a noise-based
-   threshold are collected with ``cv2.compare`` + ``cv2.findNonZero`` (about the
-   cost of one ``cv2.threshold``) and clustered on a 16 x 16 px grid. Clusters
-   whose extents overlap across the lines and lie less than a dark stripe apart
-   along the rolling axis are joined: the bands of one LED are separated by dark
-   stripes up to ~150 lines long.
+   threshold are listed with ``cv2.threshold`` (``cv2.compare`` for 16-bit and
+   float frames) and ``cv2.findNonZero``, and clustered on a 16 x 16 px grid.
+   Clusters whose extents overlap across the lines and lie less than a dark stripe
+   apart along the rolling axis are joined: the bands of one LED are separated by
+   dark stripes up to ~150 lines long.
 2. **Bands** (full resolution, inside each candidate's window only): threshold at
    half of the window's own bright level (never an absolute level: an LED lights
-   the wall next to it at up to ~10 % of its brightness), label the bright bands.
+   the wall next to it at up to ~10 % of its brightness) and label the bright
+   bands. A second, dimmer LED in the same window is searched for after blanking
+   the first (if it reaches 20 % of its level).
 3. **Grouping**: bands whose cross-line extents overlap are merged into one LED
-   when the edge points of both fit one circle (and the dark gaps between bands
-   repeat, as a PWM period does); two LEDs side by side never share a band.
-4. **Disc fit**: per line, sub-pixel 50 % crossings of the line's own plateau
-   level give the left/right chord ends; a circle (and, when it fits clearly
-   better, an ellipse) through them gives the centre of the *whole* disc, even
-   where its top or bottom lies in a dark stripe.
-5. **Stripes**: the on-fraction profile (chord-interior mean per line over the
-   plateau level) is cut at 0.5; rising and falling crossings, with sub-line
-   interpolation, are fitted jointly as ``a + k P`` and ``a + k P + W``: ``P`` is
-   the stripe period, ``W / P`` the duty ratio. The exposure blur (a ramp of
-   ``T_exp / T_row`` lines) is symmetric, so the 50 % crossings are blur-free.
+   when the edge points of both fit one circle, or one ellipse (a tilted camera),
+   and the dark gaps between bands repeat as a PWM period does. Two LEDs side by
+   side never share a band.
+4. **Disc fit**: per line, sub-pixel crossings of half the line's own level give
+   the left/right chord ends; a circle (Kasa, then Gauss-Newton), or an ellipse
+   when it fits clearly better, through them gives the centre of the *whole* disc,
+   even where its top or bottom lies in a dark stripe.
+5. **Stripes**: the on-fraction profile (mean of the pixels wholly inside the disc
+   on each line, over the plateau level) is cut at 0.5; rising and falling
+   crossings, interpolated between lines, are fitted jointly as ``a + k P`` and
+   ``a + k P + W``: ``P`` is the stripe period, ``W / P`` the duty ratio. The
+   exposure blur (a linear ramp of ``T_exp / T_row`` lines) is symmetric, so the
+   half-level crossings do not move with it.
 
-Everything is computed in a "rolling frame" in which stripes are horizontal
-(the image itself for ``rolling_axis="rows"``, its transpose for ``"columns"``)
-and mapped back at the end, so the two axes give exactly transposed results.
+Everything is computed in a "rolling frame" in which stripes are horizontal (the
+image itself for ``rolling_axis="rows"``, its transpose for ``"columns"``) and
+mapped back at the end, so the two axes give exactly transposed results.
+
+Limitations (measured with the tests' synthetic frames):
+
+- ``duty_ratio`` is blur-free only while both stripes are longer than the
+  exposure blur ``e = T_exp / T_row`` lines; when ``D P < e`` the bright stripe
+  never reaches full level and its half-level width is ``e``, so the duty reads
+  ``e / P``. Saturated (clipped) LEDs read wider bright stripes, hence a larger
+  duty; the period is unaffected.
+- Designed for focused images: Gaussian optical blur up to sigma ~1.5 px keeps
+  the centre error of confident detections under 0.1 px; beyond ~2 px, lines mix
+  with their neighbours' chords and errors of ~0.5 px appear (the confidence drops
+  with the measured rim width, and very soft rims are dropped as reflections).
+- An LED dimmer than 20 % of a brighter one in the same window (overlapping across
+  the lines and less than ~200 lines away along them) is taken for wall glow.
+- The centre is that of the fitted ellipse; under perspective the image of the
+  LED's centre is off it by ~(r/Z)^2 f tan(tilt), ~0.05 px for the paper's rig at 5
+  degrees of tilt.
 """
 from __future__ import annotations
 
@@ -88,12 +109,14 @@ class LedObservation:
         it cannot be measured: fewer than three stripe edges inside the disc (an
         LED image shorter than about one period), or edges that do not repeat.
     confidence : float
-        In [0, 1]. Roughly: >= 0.6 a striped LED with a measured period and a good
-        disc fit; 0.3-0.6 stripes seen but no period (one or two edges), or a sharp
-        disc without stripes small enough to fit inside one bright stripe
-        (an LED smaller than a stripe period); < 0.3 probably not an LED (soft edges
-        such as a wall lit by an LED, a poor disc fit, an unstriped disc too large
-        for any supported period). Halved when the disc is cut by the border.
+        In [0, 1]: a base times fit-quality factors (rim residual, rim sharpness,
+        how well the visible arc fixes the centre). Base 0.95 for a striped LED with
+        a measured period (so >= 0.6 for a good fit), 0.55 when stripes are seen but
+        the period cannot be measured (one or two edges), 0.45 x (1 - diameter /
+        150 px) for a sharp disc without stripes (an LED smaller than one stripe
+        period, or not an LED at all: moderate for small discs, < 0.3 for discs too
+        large to fit inside any supported bright stripe). Halved when the disc is
+        cut by the image border. Below 0.3: probably not usable as an LED.
     touches_border : bool
         The region reaches the image border or the fitted disc extends past it.
     radius_px : float
@@ -464,7 +487,7 @@ def _group_bands(B):
             half_w = r
             if rms > tol:
                 # A tilted camera sees an ellipse, which a circle misses by pixels too.
-                el = _group_ellipse(B, g["bands"] + [i]) if len(g["bands"]) + 1 >= 2 else None
+                el = _group_ellipse(B, g["bands"] + [i])
                 if el is None or el[5] > tol:
                     continue
                 rms, half_w = el[5], _ellipse_extent(el[0], el[1], el[2])[0]
@@ -870,9 +893,11 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_p
     Returns
     -------
     list of LedObservation
-        Sorted by (v, u) of the centre. Soft-edged blobs without stripes (specular
-        reflections) are dropped; other regions that are probably not LEDs are kept
-        with a confidence below 0.3 (see :class:`LedObservation`).
+        Sorted by (v, u) of the centre. Regions with a soft rim (specular
+        reflections, walls lit by an LED, striped or not) and regions outside the
+        diameter range are dropped; other regions that are probably not LEDs, such as
+        a sharp unstriped disc too large to fit in one bright stripe, are kept with a
+        confidence below 0.3 (see :class:`LedObservation`).
 
     Raises
     ------
