@@ -16,7 +16,8 @@ from .scene import Scene, load_scene  # noqa: E402
 from .frame import Frame, FrameRenderer, render_frame  # noqa: E402
 
 _LAZY = {
-    "detect_leds": "detection", "LedObservation": "detection",
+    "detect_leds": "detection", "LedObservation": "detection", "FEATURES_PAPER": "detection",
+    "FEATURES_EXTENDED": "detection",
     "solve_pose": "solver", "Fix": "solver", "project_residual": "solver",
     "LedIdClassifier": "classification",
     "locate": "locate", "locate_detailed": "locate",
