@@ -545,6 +545,7 @@ def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = No
             from distributed import Client, as_completed
         except ImportError:
             raise VlpSimError("--scheduler needs Dask: pip install 'vlp_sim[dask]'") from None
+        _check_reachable(scheduler)
         try:
             client = Client(scheduler, timeout=20)
         except (OSError, TimeoutError) as exc:
@@ -576,6 +577,20 @@ def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = No
                 if queue:
                     pending.add(ex.submit(fn, cfg, queue.pop(0)))
                 yield f.result()
+
+
+def _check_reachable(address: str) -> None:
+    """Fail fast, in one line, when nothing listens at a ``tcp://HOST:PORT`` address."""
+    import socket
+    from urllib.parse import urlparse
+
+    u = urlparse(address if "://" in address else f"tcp://{address}")
+    if u.scheme not in ("tcp", "tls") or not u.hostname or not u.port:
+        raise VlpSimError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((u.hostname, u.port), timeout=5).close()
+    except OSError as exc:
+        raise VlpSimError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
 
 
 def _sha(data: bytes) -> str:

@@ -1,0 +1,154 @@
+"""End to end: locate on rendered frames (API and CLI), bad images, a reduced experiment."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import vlp_sim as v
+from vlp_sim.cli import main
+
+from conftest import PAPER_SCENE, ROOT
+
+MODEL = ROOT / "models" / "paper_rig.json"
+
+
+@pytest.fixture(scope="module")
+def frames(paper_renderer):
+    out = []
+    for i, pose in enumerate([v.Pose.from_degrees(-0.3, 0.1, 0.0, 95.0), v.Pose.from_degrees(0.2, -0.25, 0.3, 250.0),
+                              v.Pose.from_degrees(0.1, 0.3, 0.8, 10.0)]):
+        b = paper_renderer.bases(pose, seed=3, pose_index=i)
+        out.append((pose, paper_renderer.frame(b, seed=3, frame_index=i)))
+    return out
+
+
+def test_locate_recovers_pose_with_the_shipped_model(paper_scene, frames):
+    for pose, frame in frames:
+        fix = v.locate(frame.codes, paper_scene)
+        assert fix.ok, fix.reason
+        assert sorted(fix.leds_used) == [1, 2]
+        # Ideal rig, exact solver: sub-centimetre (measured: about 0.1 mm).
+        assert np.linalg.norm(fix.position_m - pose.position_m) < 0.005
+        assert abs((fix.yaw_deg - pose.yaw_deg + 180) % 360 - 180) < 0.2
+
+
+def test_locate_cli_prints_json(frames, tmp_path, capsys):
+    pose, frame = frames[0]
+    p = frame.save(tmp_path)["png"]
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE), "--model", str(MODEL)])
+    out = capsys.readouterr().out
+    res = json.loads(out)
+    assert rc == 0 and res["status"] == "ok"
+    assert {"status", "position_m", "yaw_deg", "leds_used", "residual_px"} <= set(res)
+    assert np.allclose(res["position_m"], pose.position_m, atol=0.005)
+
+
+def test_locate_colour_jpeg(paper_scene, frames):
+    """A BGR JPEG of the frame (what a phone camera app would save) still locates."""
+    pose, frame = frames[1]
+    bgr = cv2.cvtColor(frame.codes, cv2.COLOR_GRAY2BGR)
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    fix = v.locate(img, paper_scene)
+    assert fix.ok and np.linalg.norm(fix.position_m - pose.position_m) < 0.01
+
+
+@pytest.mark.parametrize("content,msg", [
+    (None, "file not found"),
+    (b"", "empty file"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "not a readable image"),
+    (b"this is not an image", "not a readable image"),
+])
+def test_locate_bad_image_files(tmp_path, capsys, content, msg):
+    p = tmp_path / "img.png"
+    if content is not None:
+        p.write_bytes(content)
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    cap = capsys.readouterr()
+    assert rc == 2 and cap.out == ""
+    assert msg in cap.err and len(cap.err.strip().splitlines()) == 1
+
+
+def test_locate_truncated_png(frames, tmp_path, capsys):
+    data = cv2.imencode(".png", frames[0][1].codes)[1].tobytes()
+    p = tmp_path / "cut.png"
+    p.write_bytes(data[: len(data) // 3])
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    cap = capsys.readouterr()
+    assert rc in (1, 2)  # unreadable (2) or readable-but-damaged without LEDs (1): never a traceback
+    assert "Traceback" not in cap.err
+
+
+@pytest.mark.parametrize("img", [np.zeros((1, 1), np.uint8), np.zeros((480, 640), np.uint8),
+                                 np.full((480, 640), 255, np.uint8), np.zeros((300, 400, 3), np.uint16)])
+def test_locate_without_leds_fails_cleanly(paper_scene, img, tmp_path, capsys):
+    fix = v.locate(img, paper_scene)
+    assert not fix.ok and fix.reason
+    d = fix.to_dict()
+    assert d["position_m"] is None and "NaN" not in json.dumps(d)
+    p = tmp_path / "x.png"
+    cv2.imwrite(str(p), img)
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 1 and res["status"] == "failed"
+
+
+def test_one_led_in_view_is_a_failed_fix(paper_scene, paper_renderer):
+    # Straight under LED 1 and high up: LED 2 falls outside the frame.
+    pose = v.Pose.from_degrees(-0.33, -0.33, 1.5, 0.0)
+    f = paper_renderer.frame(paper_renderer.bases(pose, seed=1), seed=1)
+    assert [led["visible"] for led in f.labels["leds"]] == [True, False]
+    fix = v.locate(f.codes, paper_scene)
+    assert not fix.ok and "LED" in fix.reason
+
+
+def test_tampered_model_refused(tmp_path, capsys, frames):
+    text = MODEL.read_text()
+    bad = tmp_path / "m.json"
+    bad.write_text(text.replace('"lda"', '"svm"', 1) if '"lda"' in text else text[:-20])
+    p = frames[0][1].save(tmp_path)["png"]
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE), "--model", str(bad)])
+    assert rc == 2 and "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reduced_paper_experiment(tmp_path):
+    """The paper's experiment on a 2 x 2 grid at two heights: every output, sane numbers."""
+    text = (ROOT / "experiments" / "paper_double_led.toml").read_text()
+    text = (text.replace("x_m = [-0.3, -0.1, 0.1, 0.3]", "x_m = [-0.3, 0.3]")
+                .replace("y_m = [-0.3, -0.1, 0.1, 0.3]", "y_m = [-0.1, 0.3]")
+                .replace("z_m = [0.0, 0.1, 0.2, 0.3]", "z_m = [0.0, 0.3]")
+                .replace("repeats = 6", "repeats = 1")
+                .replace('scene = "paper_rig"', f'scene = "{PAPER_SCENE}"'))
+    cfg = tmp_path / "exp.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    assert main(["experiment", str(cfg), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    ideal = s["scenarios"]["ideal"]["solvers"]
+    for solver in ("paper", "exact"):
+        st = ideal[solver]
+        assert st["fixes"] == 8 and st["failed"] == 0
+        assert set(st["error_3d_m"]) >= {"mean", "median", "p90", "max"}
+        assert set(st) >= {"error_2d_m", "yaw_error_deg", "time_per_fix_s", "per_height", "id_accuracy"}
+    # The issue's floors for the ideal scenario with the exact solver.
+    assert ideal["exact"]["error_3d_m"]["mean"] <= 0.005 and ideal["exact"]["error_3d_m"]["max"] <= 0.015
+    assert ideal["exact"]["yaw_error_deg"]["max"] <= 0.2
+    # The paper's equal-height assumption: decimetre-scale height error on this rig.
+    assert ideal["paper"]["error_3d_m"]["mean"] > 0.05
+    assert s["scenarios"]["as_built"]["solvers"]["exact"]["error_3d_m"]["mean"] > ideal["exact"]["error_3d_m"]["mean"]
+    assert s["error_budget"]["as_built"]["dominant_term"] in ("led_position_m", "tilt_deg", "focal_rel",
+                                                              "principal_point_px")
+    for name in ("fixes.csv", "summary.md", "fig09_positions_ideal.png", "fig10_error_vs_height.png",
+                 "fig11_error_cdf.png", "fig12_error_histogram.png"):
+        assert (out / name).stat().st_size > 0
+    assert "56.28" in (out / "summary.md").read_text()
+    # Re-running resumes: nothing to render, same summary.
+    before = (out / "summary.json").read_bytes()
+    assert main(["experiment", str(cfg), "--out", str(out)]) == 0
+    assert (out / "summary.json").read_bytes() == before
