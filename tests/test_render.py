@@ -1,6 +1,8 @@
 """Renderer: labels, geometry, linearity, stripes, brute-force agreement, determinism."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -198,3 +200,24 @@ def test_exr_round_trip(paper_renderer, tmp_path):
     f = paper_renderer.frame(paper_renderer.bases(v.Pose.from_degrees(0, 0, 0, 0), seed=1), seed=1)
     paths = f.save(tmp_path, exr=True)
     assert np.array_equal(read_exr(paths["exr"]), f.linear)
+
+
+@pytest.mark.slow
+def test_scalar_fallback_without_llvm(tmp_path):
+    """No usable LLVM: one notice line on stderr, and the frame still renders (scalar_rgb)."""
+    import os
+    import subprocess
+    import sys
+    code = ("import vlp_sim as v\n"
+            "s = v.load_scene(r'%s')\n"
+            "cam = s.camera.replace(width=160, height=120, fx=80.0, fy=80.0, cx=79.5, cy=59.5)\n"
+            "fr = v.FrameRenderer(s.replace(camera=cam))\n"
+            "f = fr.frame(fr.bases(v.Pose.from_degrees(0, 0, 0, 0), 1), 1)\n"
+            "print(fr.renderer.variant, int(f.codes.max()))\n") % (Path(__file__).parents[1] / "scenes/paper_rig.toml")
+    env = dict(os.environ, DRJIT_LIBLLVM_PATH=str(tmp_path / "missing" / "libLLVM.so"))
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    variant, peak = r.stdout.split()
+    assert variant == "scalar_rgb" and int(peak) > 100
+    notices = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(notices) == 1 and "using scalar_rgb" in notices[0], r.stderr

@@ -13,6 +13,7 @@ import sys
 
 _PREFERRED = ("llvm_ad_mono", "llvm_ad_rgb", "scalar_rgb")
 _active: str | None = None
+_failed: set = set()
 
 
 def _find_libllvm() -> str | None:
@@ -42,14 +43,47 @@ def set_variant(preferred: str | None = None) -> str:
         order ``llvm_ad_mono``, ``llvm_ad_rgb``, ``scalar_rgb``.
     """
     global _active
-    if _active is not None and (preferred is None or preferred == _active):
+    if _active is not None and (preferred is None or preferred == _active or preferred in _failed):
         return _active
     lib = _find_libllvm()
     if lib and "DRJIT_LIBLLVM_PATH" not in os.environ:
         os.environ["DRJIT_LIBLLVM_PATH"] = lib
-    import mitsuba as mi
-
     order = ([preferred] if preferred else []) + [v for v in _PREFERRED if v != preferred]
+    with _quiet_stderr():
+        import mitsuba as mi
+        v, errors = _first_working(mi, order)
+    _failed.update(e.split(":")[0] for e in errors)
+    if v is None:
+        raise RuntimeError("no Mitsuba variant could be started: " + "; ".join(errors))
+    _active = v
+    if v.startswith("scalar") and any(o.startswith("llvm") for o in order):
+        print(f"vlp_sim: no LLVM variant could start ({errors[0] if errors else 'unknown reason'}); "
+              f"using {v} (about 4x slower)", file=sys.stderr)
+    return v
+
+
+class _quiet_stderr:
+    """Silence C-level stderr while probing variants (Dr.Jit prints its own failure lines)."""
+
+    def __enter__(self):
+        try:
+            sys.stderr.flush()
+            self._saved = os.dup(2)
+            self._null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(self._null, 2)
+        except OSError:
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            os.dup2(self._saved, 2)
+            os.close(self._saved)
+            os.close(self._null)
+        return False
+
+
+def _first_working(mi, order) -> tuple:
     errors = []
     for v in order:
         if v not in mi.variants():
@@ -62,14 +96,13 @@ def set_variant(preferred: str | None = None) -> str:
                 # A tiny kernel proves the JIT really starts (a missing LLVM raises here).
                 x = dr.llvm.Float([1.0, 2.0])
                 dr.eval(x + 1.0)
-            _active = v
-            if v.startswith("scalar") and any(o.startswith("llvm") for o in order):
-                print(f"vlp_sim: no LLVM variant could start ({'; '.join(errors) or 'unknown reason'}); "
-                      f"using {v} (about 4x slower)", file=sys.stderr)
-            return v
+            return v, errors
         except Exception as exc:  # noqa: BLE001 - any start failure means try the next variant
-            errors.append(f"{v}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-    raise RuntimeError("no Mitsuba variant could be started: " + "; ".join(errors))
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if "could not be found" in msg:
+                msg = "the LLVM shared library was not found; install libllvm19 or set DRJIT_LIBLLVM_PATH"
+            errors.append(f"{v}: {msg}")
+    return None, errors
 
 
 def active_variant() -> str | None:
