@@ -20,7 +20,7 @@ _LAZY = {
     "FEATURES_EXTENDED": "detection",
     "solve_pose": "solver", "Fix": "solver", "project_residual": "solver",
     "LedIdClassifier": "classification",
-    "locate": "locate", "locate_detailed": "locate",
+    "locate": "pipeline", "locate_detailed": "pipeline",
     "generate_dataset": "dataset", "validate_dataset": "dataset", "load_dataset_config": "dataset",
     "load_experiment": "experiment", "run_experiment": "experiment",
 }

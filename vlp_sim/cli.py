@@ -115,7 +115,7 @@ def _load_extra_commands() -> None:
     # Subcommands live next to the concept they run; importing registers them.
     import importlib
 
-    for mod in ("dataset", "classification", "locate", "experiment"):
+    for mod in ("dataset", "classification", "pipeline", "experiment"):
         try:
             importlib.import_module(f"vlp_sim.{mod}")
         except ModuleNotFoundError as exc:

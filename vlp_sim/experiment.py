@@ -110,7 +110,7 @@ def load_experiment(path: str | Path) -> Experiment:
             raise root.error("model", f"file not found: {p}")
         model = str(p)
     else:
-        from .locate import default_model_path
+        from .pipeline import default_model_path
         model = str(default_model_path(base.scene))
     budget = root.boolean("budget", True)
     scen_secs = root.sections("scenarios", optional=True)
@@ -219,7 +219,7 @@ def _wrap(a: float) -> float:
 def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     """Render and locate one shard of a scenario; return its fix rows (writes nothing)."""
     from . import backend
-    from .locate import load_model, locate_detailed
+    from .pipeline import load_model, locate_detailed
     from .solver import solve_pose
 
     ds = run.dataset
