@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One-step set-up for vlp_sim, then the main job or the tests.
-#   bash bootstrap.sh main   # set up, then run the paper's experiment (results/paper_double_led)
+#   bash bootstrap.sh main   # set up, then run the paper's experiment into out/paper_double_led
 #   bash bootstrap.sh test   # set up, then run the test suite
 # Set-up: the system LLVM library Mitsuba's LLVM variants need (Debian's libllvm19,
 # installed with apt-get when missing and possible), a virtual environment in .venv,
@@ -34,7 +34,7 @@ fi
 
 case "$task" in
   main)
-    exec .venv/bin/vlp-sim experiment experiments/paper_double_led.toml --out results/paper_double_led "$@" ;;
+    exec .venv/bin/vlp-sim experiment experiments/paper_double_led.toml --out out/paper_double_led --workers 2 "$@" ;;
   test)
     exec .venv/bin/python -m pytest "$@" ;;
   *)

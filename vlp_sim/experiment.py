@@ -296,6 +296,8 @@ def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None,
             rows += json.loads(shard_manifest_path(d, s).read_text())["rows"]
     atomic_write_bytes(out / "fixes.csv", _rows_csv(rows))
     summary = summarize(exp, rows)
+    if exp.sweep is not None:
+        summary["sweep"] = sweep_summary(exp, rows)
     if exp.budget and any(r.dataset.perturb.any for r in exp.scenarios) and exp.sweep is None:
         summary["error_budget"] = error_budget(exp)
     atomic_write_bytes(out / "summary.json", json_bytes(summary))
@@ -354,8 +356,8 @@ def summarize(exp: Experiment, rows: list) -> dict:
                 "id_accuracy": (sum(r["ids_correct"] for r in rs) / len(rs)) if rs else None,
                 "fraction_3d_below_3cm": (sum(1 for r in ok if r["error_3d_m"] < 0.03) / len(rs)) if rs else None,
             }
-            heights = sorted({round(r["true_z_m"], 6) for r in rs}) if len({round(r["true_z_m"], 6) for r in rs}) <= 16 \
-                else []
+            # Per-height tables for grid experiments; a sweep reports per swept value instead.
+            heights = sorted({round(r["true_z_m"], 6) for r in rs}) if exp.sweep is None else []
             st["per_height"] = {f"{h:g}": {"error_3d_m": _stats(r["error_3d_m"] for r in ok
                                                                 if round(r["true_z_m"], 6) == h),
                                            "error_2d_m": _stats(r["error_2d_m"] for r in ok
@@ -363,6 +365,25 @@ def summarize(exp: Experiment, rows: list) -> dict:
                                 for h in heights}
             sc["solvers"][solver] = st
         out["scenarios"][run.name] = sc
+    return out
+
+
+def sweep_summary(exp: Experiment, rows: list) -> dict:
+    """3-D error (m) per swept value: ``<scenario>.<solver>.<axis>.<value>`` -> statistics."""
+    out = {}
+    for run in exp.scenarios:
+        axes_of = {i: (a, v) for i, (a, v, _) in enumerate(sweep_poses(exp.sweep, run.dataset.seed))}
+        sc = {}
+        for solver in run.solvers:
+            rs = [r for r in rows if r["scenario"] == run.name and r["solver"] == solver]
+            per = {}
+            for r in rs:
+                a, v = axes_of[r["pose_index"]]
+                per.setdefault(a, {}).setdefault(f"{v:g}", []).append(r)
+            sc[solver] = {a: {v: dict(_stats(r["error_3d_m"] for r in group if r["status"] == "ok"),
+                                      failed=sum(1 for r in group if r["status"] != "ok"))
+                              for v, group in vals.items()} for a, vals in per.items()}
+        out[run.name] = sc
     return out
 
 
@@ -443,6 +464,15 @@ def summary_markdown(exp: Experiment, s: dict) -> str:
                 lines += ["", f"Failed fixes: {st['failed']}: " +
                           "; ".join(f"{n} x {r}" for r, n in st["failure_reasons"].items())]
             lines.append("")
+    for name, sc in s.get("sweep", {}).items():
+        for solver, axes in sc.items():
+            for axis, vals in axes.items():
+                lines += [f"## Sweep of {axis} ({name}, {solver})", "",
+                          f"| {axis} | fixes ok | failed | 3-D median | 3-D p90 | 3-D max |", "|---|---|---|---|---|---|"]
+                for v, st in vals.items():
+                    lines.append(f"| {v} | {st['n']} | {st['failed']} | {_cm(st['median'])} | {_cm(st['p90'])} | "
+                                 f"{_cm(st['max'])} |")
+                lines.append("")
     if "error_budget" in s:
         for name, b in s["error_budget"].items():
             lines += [f"## Error budget ({name}, {b['solver']} solver, exact projections)", "",
