@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -21,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vlp_sim.dataset import generate_dataset  # noqa: E402
+from vlp_sim.dataset import generate_dataset, loopback_cluster  # noqa: E402
 
 
 def files(d: Path) -> dict:
@@ -42,30 +40,12 @@ def main() -> None:
             dt = time.perf_counter() - t
             res[f"local_{w}_worker"] = {"frames": card["counts"]["frames"], "wall_s": round(dt, 2),
                                         "frames_per_s": round(card["counts"]["frames"] / dt, 3)}
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        dask = Path(sys.executable).with_name("dask")
-        addr = f"tcp://127.0.0.1:{port}"
-        procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                   "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-        try:
-            time.sleep(1.0)
-            for i in range(2):
-                procs.append(subprocess.Popen([str(dask), "worker", addr, "--nworkers", "1", "--nthreads", "1",
-                                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            from distributed import Client
-            with Client(addr, timeout=30) as c:
-                c.wait_for_workers(2, timeout=60)
+        with loopback_cluster(2) as addr:
             t = time.perf_counter()
             card = generate_dataset(args.config, tmp / "dask", scheduler=addr)
             dt = time.perf_counter() - t
             res["dask_2_workers"] = {"frames": card["counts"]["frames"], "wall_s": round(dt, 2),
                                      "frames_per_s": round(card["counts"]["frames"] / dt, 3)}
-        finally:
-            for p in procs[::-1]:
-                p.terminate()
-                p.wait(timeout=30)
         ref = files(tmp / "w1")
         res["identical_files"] = all(files(tmp / k) == ref for k in ("w2", "dask"))
     base = res["local_1_worker"]["frames_per_s"]

@@ -16,7 +16,7 @@ import pytest
 
 from vlp_sim.cli import main
 from vlp_sim.config import ConfigError
-from vlp_sim.dataset import generate_dataset, load_dataset_config, validate_dataset
+from vlp_sim.dataset import generate_dataset, load_dataset_config, loopback_cluster, validate_dataset
 
 from conftest import ROOT
 
@@ -143,32 +143,11 @@ def _free_port() -> int:
 def test_dask_cluster_gives_identical_files(smoke_dataset, tmp_path):
     """A real scheduler and two workers on loopback (the `dask` command line)."""
     pytest.importorskip("distributed")
-    dask = Path(sys.executable).with_name("dask")
-    port = _free_port()
-    addr = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    try:
-        from distributed import Client
-        time.sleep(1.0)
-        for i in range(2):
-            procs.append(subprocess.Popen([str(dask), "worker", addr, "--nworkers", "1", "--nthreads", "1",
-                                           "--no-dashboard", "--name", f"w{i}"],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        with Client(addr, timeout=30) as c:
-            c.wait_for_workers(2, timeout=60)
+    with loopback_cluster(2) as addr:
         out = tmp_path / "dask"
         assert main(["dataset", str(SMOKE), "--out", str(out), "--scheduler", addr]) == 0
-        assert tree_bytes(out) == tree_bytes(smoke_dataset)
-        assert json.loads((out / "timing.json").read_text())["scheduler"] == addr
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    assert tree_bytes(out) == tree_bytes(smoke_dataset)
+    assert json.loads((out / "timing.json").read_text())["scheduler"] == addr
 
 
 def test_unreachable_scheduler_is_one_line(tmp_path, capsys):

@@ -579,6 +579,74 @@ def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = No
                 yield f.result()
 
 
+class loopback_cluster:
+    """A Dask scheduler and ``n_workers`` single-threaded workers on 127.0.0.1.
+
+    Started with the ``dask scheduler`` / ``dask worker`` command lines (as on a real
+    cluster) for tests, benchmarks and trying ``--scheduler`` on one machine::
+
+        with loopback_cluster(2) as address:
+            generate_dataset(cfg, out, scheduler=address)
+    """
+
+    def __init__(self, n_workers: int = 2, timeout_s: float = 60.0):
+        self.n_workers = n_workers
+        self.timeout_s = timeout_s
+        self.procs: list = []
+
+    def __enter__(self) -> str:
+        import shutil
+        import socket
+        import subprocess
+
+        dask = Path(sys.executable).with_name("dask")
+        if not dask.exists():
+            found = shutil.which("dask")
+            if not found:
+                raise VlpSimError("the `dask` command is missing: pip install 'vlp_sim[dask]'")
+            dask = Path(found)
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        self.address = f"tcp://127.0.0.1:{port}"
+        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+        try:
+            self.procs.append(subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                                "--no-dashboard"], **quiet))
+            deadline = time.time() + self.timeout_s
+            while True:
+                try:
+                    socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                    break
+                except OSError:
+                    if time.time() > deadline:
+                        raise VlpSimError("the loopback Dask scheduler did not start") from None
+                    time.sleep(0.2)
+            for i in range(self.n_workers):
+                self.procs.append(subprocess.Popen([str(dask), "worker", self.address, "--nworkers", "1",
+                                                    "--nthreads", "1", "--no-dashboard", "--name", f"w{i}"], **quiet))
+            from distributed import Client
+            with Client(self.address, timeout=self.timeout_s) as c:
+                c.wait_for_workers(self.n_workers, timeout=self.timeout_s)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self.address
+
+    def __exit__(self, *exc) -> bool:
+        import subprocess
+
+        for p in self.procs[::-1]:
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.procs = []
+        return False
+
+
 def _check_reachable(address: str) -> None:
     """Fail fast, in one line, when nothing listens at a ``tcp://HOST:PORT`` address."""
     import socket
