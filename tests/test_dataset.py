@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import random
 import shutil
 import signal
 import socket
@@ -97,26 +98,39 @@ def _config_variant(tmp_path: Path, **changes) -> Path:
 
 @pytest.mark.slow
 def test_killed_run_resumes_to_identical_dataset(tmp_path):
-    # Four shards of two frames: the run is killed once the first shard is committed.
+    """SIGKILL at three different moments (right after a shard's commit, and twice at a
+    random time inside the next render), then resume: identical to an uninterrupted run."""
+    # Four shards of two frames.
     cfg = _config_variant(tmp_path, **{"shard_size = 4": "shard_size = 2"})
     ref = tmp_path / "ref"
     generate_dataset(cfg, ref)
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(VLP + ["dataset", str(cfg), "--out", str(out)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "shards/00000.json").exists():
-        assert proc.poll() is None, "dataset run ended before it could be killed"
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert (out / "shards/00000.json").exists(), "run did not get far enough to test resume"
+    cmd = VLP + ["dataset", str(cfg), "--out", str(out)]
+
+    def run_and_kill(until, extra_delay_s=0.0):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 120
+        while time.time() < deadline and not until():
+            if proc.poll() is not None:
+                return False  # finished before the kill: nothing left to interrupt
+            time.sleep(0.02)
+        time.sleep(extra_delay_s)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        return True
+
+    assert run_and_kill(lambda: (out / "shards/00000.json").exists())
     assert not (out / "card.json").exists()
     assert validate_dataset(out)  # incomplete: validate says so
     # Damage a committed frame too: resume must redo that shard.
     (out / "frames/000000.png").write_bytes(b"half a png")
-    rc = subprocess.run(VLP + ["dataset", str(cfg), "--out", str(out)], env=env, capture_output=True, text=True)
+    rng = random.Random(5)
+    for _ in range(2):
+        run_and_kill(lambda: (out / "config.json").exists(), extra_delay_s=rng.uniform(0.5, 3.0))
+    # A killed writer's temporary, as SIGKILL mid-write leaves it: resume clears it.
+    (out / "frames" / ".000002.png.k1ll3d.part").write_bytes(b"partial")
+    rc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert tree_bytes(out) == tree_bytes(ref)
     assert validate_dataset(out) == []

@@ -42,7 +42,7 @@ from . import backend
 from .camera import Camera, Pose
 from .cli import command
 from .config import Section, VlpSimError, load_toml
-from .io import atomic_write_bytes, json_bytes, png_bytes, to_jsonable
+from .io import atomic_write_bytes, json_bytes, png_bytes, remove_stale_temporaries, to_jsonable
 from .led import Codebook, check_resolvable, load_codebook
 from .scene import Scene, load_scene
 
@@ -717,6 +717,9 @@ def prepare_output(out: Path, cfg: DatasetConfig, kind: str) -> str:
                               "choose a new --out folder or delete it")
     elif out.exists() and any(out.iterdir()):
         raise VlpSimError(f"--out: {out} is not empty and holds no vlp_sim {kind}; choose a new folder")
+    if out.exists():
+        # A killed run may have left temporaries (never under a final name): drop them.
+        remove_stale_temporaries(out)
     atomic_write_bytes(cfg_path, json_bytes({"kind": kind, "digest": digest, "config": cfg.resolved(),
                                              "source": str(cfg.path)}))
     return digest

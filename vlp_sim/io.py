@@ -43,6 +43,21 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         raise
 
 
+def remove_stale_temporaries(folder: str | Path) -> int:
+    """Delete the temporary files a killed writer left in ``folder`` (recursively).
+
+    Returns the number removed. Only names this module creates (``.NAME.XXXX.part``
+    and ``.NAME.XXXX.part.exr``) are touched.
+    """
+    n = 0
+    for pattern in (".*.part", ".*.part.exr"):
+        for p in Path(folder).rglob(pattern):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
 def to_jsonable(obj):
     """Convert numpy scalars and arrays inside ``obj`` to plain Python."""
     if isinstance(obj, dict):
@@ -85,7 +100,7 @@ def write_exr(path: str | Path, image: np.ndarray, channel: str = "Y") -> None:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".exr", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part.exr", dir=path.parent)
     os.close(fd)
     try:
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
