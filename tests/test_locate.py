@@ -152,3 +152,17 @@ def test_reduced_paper_experiment(tmp_path):
     before = (out / "summary.json").read_bytes()
     assert main(["experiment", str(cfg), "--out", str(out)]) == 0
     assert (out / "summary.json").read_bytes() == before
+
+
+@pytest.mark.slow
+def test_office_scene_many_leds_pnp_with_tilt():
+    """A bigger room (nine LEDs): with 3+ LEDs in view `auto` uses PnP and recovers the tilt too."""
+    scene = v.load_scene(ROOT / "scenes" / "office_4x4.toml")
+    fr = v.FrameRenderer(scene)
+    pose = v.Pose.from_degrees(-0.4, 0.5, 1.1, 135.0, 2.0, -1.5)
+    frame = fr.frame(fr.bases(pose, seed=9), seed=9)
+    fix = v.locate(frame.codes, scene)  # models/codebook_12.json
+    assert fix.ok and fix.method == "pnp" and len(fix.leds_used) >= 4, fix
+    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.005
+    assert abs(fix.roll_deg - 2.0) < 0.1 and abs(fix.pitch_deg + 1.5) < 0.1
+    assert abs((fix.yaw_deg - 135.0 + 180) % 360 - 180) < 0.1

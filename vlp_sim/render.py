@@ -88,10 +88,12 @@ def led_image_bbox(camera: Camera, pose: Pose, led) -> tuple | None:
     return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
 
 
-def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> list:
+def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> tuple:
+    """Full-resolution windows (x0, y0, x1, y1) and, for each, the LED slots it holds."""
     W, H = camera.width, camera.height
     wins = []
-    for led in leds or scene.leds:
+    owners = []
+    for slot, led in enumerate(leds or scene.leds):
         bb = led_image_bbox(camera, pose, led)
         if bb is None:
             continue
@@ -108,6 +110,7 @@ def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> list:
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
         if x1 > x0 and y1 > y0:
             wins.append([x0, y0, x1, y1])
+            owners.append({slot})
     # Merge overlapping windows so no pixel is rendered twice.
     merged = True
     while merged:
@@ -117,12 +120,13 @@ def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> list:
                 a, b = wins[i], wins[j]
                 if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
                     wins[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
-                    del wins[j]
+                    owners[i] |= owners[j]
+                    del wins[j], owners[j]
                     merged = True
                     break
             if merged:
                 break
-    return [tuple(w) for w in wins]
+    return [tuple(w) for w in wins], owners
 
 
 class Renderer:
@@ -151,6 +155,7 @@ class Renderer:
         self._positions = [tuple(led.position_m) for led in scene.leds]
         self._ambient_key = "ceiling.emitter.radiance.value" if scene.ambient_radiance > 0 else None
         self._state = None
+        self._current_windows, self._current_owners, self._lit_slots = [], [], set()
 
     # -- emitter switching ----------------------------------------------------------
     def _place(self, leds) -> None:
@@ -188,7 +193,11 @@ class Renderer:
         return a
 
     def _render_pinhole(self, camera: Camera, pose: Pose, seed: int, windowed: bool, spp: int | None) -> tuple:
-        """One full-frame linear image of the current emitter state (pinhole optics)."""
+        """One full-frame linear image of the current emitter state (pinhole optics).
+
+        A window gets ``spp_led`` samples when it holds an LED that is on; elsewhere it
+        only sees that LED's dim reflections, which ``spp_background`` samples resolve.
+        """
         rs = self.scene.render
         W, H = camera.width, camera.height
         if not windowed:
@@ -201,10 +210,11 @@ class Renderer:
         else:
             full = self._render(mitsuba_sensor(camera, pose), spp or rs.spp_background, seed)
         wins = self._current_windows
+        lit = self._lit_slots
         for i, (x0, y0, x1, y1) in enumerate(wins):
             crop = (x0, y0, x1 - x0, y1 - y0)
-            full[y0:y1, x0:x1] = self._render(mitsuba_sensor(camera, pose, crop=crop), spp or rs.spp_led,
-                                              seed + 7919 * (i + 1))
+            n = spp or (rs.spp_led if self._current_owners[i] & lit else rs.spp_background)
+            full[y0:y1, x0:x1] = self._render(mitsuba_sensor(camera, pose, crop=crop), n, seed + 7919 * (i + 1))
         return full, wins
 
     def render_bases(self, pose: Pose, seed: int = 0, camera: Camera | None = None,
@@ -233,14 +243,17 @@ class Renderer:
         if len(leds) != len(self.scene.leds):
             raise ValueError("leds must give one entry per LED of the scene")
         self._place(leds)
-        self._current_windows = _windows(self.scene, camera, pose, leds) if windowed else []
+        self._current_windows, self._current_owners = _windows(self.scene, camera, pose, leds) if windowed \
+            else ([], [])
         ambient = None
         if self._ambient_key:
             self._set_state({}, True)
+            self._lit_slots = set()
             ambient, _ = self._render_distorted(camera, pose, seed, windowed, spp)
         bases = {}
         for i, led in enumerate(leds):
             self._set_state({i: 1.0}, False)
+            self._lit_slots = {i}
             bases[led.id], _ = self._render_distorted(camera, pose, seed, windowed, spp)
         if ambient is None:
             ambient = np.zeros((camera.height, camera.width), np.float32)
@@ -251,9 +264,10 @@ class Renderer:
         """Render a global-shutter image with each LED at power ``on[id]`` in [0, 1]."""
         camera = camera or self.scene.camera
         self._place(self.scene.leds)
-        self._current_windows = _windows(self.scene, camera, pose) if windowed else []
+        self._current_windows, self._current_owners = _windows(self.scene, camera, pose) if windowed else ([], [])
         slot = {led.id: i for i, led in enumerate(self.scene.leds)}
         self._set_state({slot[k]: p for k, p in on.items()}, ambient and self._ambient_key is not None)
+        self._lit_slots = {slot[k] for k, p in on.items() if p > 0}
         img, _ = self._render_distorted(camera, pose, seed, windowed, spp)
         return img
 
