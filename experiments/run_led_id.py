@@ -5,11 +5,11 @@
 
 1. Renders the datasets of ``experiments/led_id_*.toml`` and
    ``experiments/train_paper_rig.toml`` into ``--data`` (default ``tmp/led_id_data``,
-   git-ignored; about 13 min on 2 cores, resumable: rerun the same command).
-2. For the 12- and 32-ID codebooks trains LDA and linear SVM on the paper's, the
+   git-ignored; about 20 min on 2 cores, resumable: rerun the same command).
+2. For the 12-, 32- and 64-ID codebooks trains LDA and linear SVM on the paper's, the
    extended and the distance-invariant features (``vlp-sim train``) on heights 0-0.3 m, and evaluates each
    (``vlp-sim evaluate-id``) on other poses at 0-0.3 m (in range) and at 0.3-1.2 m
-   (out of range): 24 runs in ``results/led_id/runs/``, plus an ablation of LDA's
+   (out of range): 36 runs in ``results/led_id/runs/``, plus an ablation of LDA's
    covariance shrinkage.
 3. Trains the shipped model ``models/paper_rig.json`` (best settings) on
    ``train_paper_rig`` and evaluates it on ``led_id_paper_rig_test``.
@@ -36,7 +36,7 @@ VLP = [str(Path(sys.executable).with_name("vlp-sim"))]
 if not Path(VLP[0]).exists():
     VLP = [sys.executable, "-m", "vlp_sim.cli"]
 
-CODEBOOKS = ("12", "32")
+CODEBOOKS = ("12", "32", "64")
 FEATURES = ("paper", "extended", "invariant")
 MODELS = ("lda", "svm")
 # The shipped model's settings. Extended and invariant features both reach 100 % on every
@@ -165,8 +165,8 @@ def report(data: Path, log: list) -> None:
     if log:
         atomic_write_bytes(RESULTS / "commands.json", json_bytes(log))
 
-    # Accuracy summary: 4 panels (codebook x range), bars per feature/model.
-    fig, axes = plt.subplots(1, 4, figsize=(14, 3.6), dpi=110, sharey=True)
+    # Accuracy summary: one panel per codebook x range, bars per feature/model.
+    fig, axes = plt.subplots(1, 2 * len(CODEBOOKS), figsize=(3.5 * 2 * len(CODEBOOKS), 3.6), dpi=110, sharey=True)
     k = 0
     for cb in CODEBOOKS:
         for tag in ("in_range", "out_of_range"):
