@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate results/led_id/ and models/paper_rig.json end to end.
+"""Regenerate results/led_id/, models/paper_rig.json and models/codebook_12.json end to end.
 
     .venv/bin/python experiments/run_led_id.py [--data DIR] [--workers 2] [--stage all|datasets|train|report]
 
@@ -94,6 +94,10 @@ def train_and_evaluate(data: Path, workers: int, log: list) -> None:
          "--workers", workers, "--out", ROOT / "models" / "paper_rig.json"], log)
     run([*VLP, "evaluate-id", ROOT / "models" / "paper_rig.json", data / "led_id_paper_rig_test", "--workers",
          workers, "--no-predictions", "--out", RESULTS / "runs" / "paper_rig_shipped_model"], log)
+    # The office scene's model (scenes/office_4x4.toml uses codebook_12): the same settings
+    # on the 12-ID training set; its features do not depend on the distance to the LEDs.
+    run([*VLP, "train", data / "led_id_12_train", "--features", BEST["features"], "--model", BEST["model"],
+         "--workers", workers, "--out", ROOT / "models" / "codebook_12.json"], log)
 
 
 def _fig_png(fig) -> bytes:
