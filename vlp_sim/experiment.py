@@ -23,6 +23,7 @@ import hashlib
 import io
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -240,7 +241,6 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
             if solver == "exact":
                 fix, t_solve = res.fix, res.t_solve_s
             else:
-                import time
                 method = "exact" if solver == "exact+imu" else solver
                 gravity = (truth.roll_deg, truth.pitch_deg) if solver == "exact+imu" else None
                 t0 = time.perf_counter()
