@@ -42,6 +42,25 @@ def _existing_file(text: str, what: str) -> Path:
     return p
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options every sharded run (dataset, experiment) takes: output, workers, scheduler."""
+    p.add_argument("config", metavar="EXPERIMENT.toml")
+    p.add_argument("--out", required=True, help="output folder (re-run the same command to resume)")
+    p.add_argument("--workers", type=positive_int, help="local worker processes (default: config run.workers or 1)")
+    p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT (default: config run.scheduler)")
+
+
 def _out_dir(text: str) -> Path:
     p = Path(text)
     if p.exists() and not p.is_dir():

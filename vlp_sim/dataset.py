@@ -40,7 +40,7 @@ import numpy as np
 
 from . import backend
 from .camera import Camera, Pose
-from .cli import command
+from .cli import add_run_options, command
 from .config import Section, VlpSimError, load_toml
 from .io import atomic_write_bytes, json_bytes, png_bytes, remove_stale_temporaries, to_jsonable
 from .led import Codebook, check_resolvable, load_codebook
@@ -910,8 +910,6 @@ def _cmd_dataset(args) -> int:
     from .cli import _existing_file
 
     cfg = load_dataset_config(_existing_file(args.config, "EXPERIMENT.toml"))
-    if args.workers is not None and args.workers < 1:
-        raise VlpSimError("--workers must be at least 1")
     card = generate_dataset(cfg, args.out, args.workers, args.scheduler)
     c = card["counts"]
     print(f"dataset {cfg.name}: {c['frames']} frames, {c['led_observations']} LED observations -> {args.out}",
@@ -933,10 +931,7 @@ def _cmd_validate(args) -> int:
 @command
 def _register(sub) -> None:
     p = sub.add_parser("dataset", help="generate (or resume) a labelled dataset")
-    p.add_argument("config", metavar="EXPERIMENT.toml")
-    p.add_argument("--out", required=True, help="output folder (re-run the same command to resume)")
-    p.add_argument("--workers", type=int, help="local worker processes (default: config run.workers or 1)")
-    p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT (default: config run.scheduler)")
+    add_run_options(p)
     p.set_defaults(func=_cmd_dataset)
     p = sub.add_parser("validate", help="check a dataset against its manifests")
     p.add_argument("dataset", metavar="DATASET")

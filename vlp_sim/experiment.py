@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import command
-from .config import Section, VlpSimError, load_toml
+from .cli import add_run_options, command
+from .config import Section, load_toml
 from .dataset import (DatasetConfig, Perturbation, execute_shards, load_dataset_config, pose_spec,
                       render_shard_frames, shard_manifest_path)
 from .io import atomic_write_bytes, json_bytes
@@ -499,8 +499,6 @@ def _cmd_experiment(args) -> int:
     from .cli import _existing_file
 
     exp = load_experiment(_existing_file(args.config, "EXPERIMENT.toml"))
-    if args.workers is not None and args.workers < 1:
-        raise VlpSimError("--workers must be at least 1")
     summary = run_experiment(exp, args.out, args.workers, args.scheduler)
     print(summary_markdown(exp, summary).split("\n## ")[0])
     return 0
@@ -509,10 +507,7 @@ def _cmd_experiment(args) -> int:
 @command
 def _register(sub) -> None:
     p = sub.add_parser("experiment", help="run an experiment (render, locate, summarise, plot)")
-    p.add_argument("config", metavar="EXPERIMENT.toml")
-    p.add_argument("--out", required=True, help="output folder (re-run the same command to resume)")
-    p.add_argument("--workers", type=int, help="local worker processes")
-    p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT")
+    add_run_options(p)
     p.set_defaults(func=_cmd_experiment)
 
 

@@ -32,6 +32,15 @@ def _ok(rows, scenario, solver):
     return [r for r in rows if r["scenario"] == scenario and r["solver"] == solver and r["status"] == "ok"]
 
 
+def _curves(rows, scenarios, solvers):
+    """(label, successful fixes) for every scenario and solver that has any."""
+    for sc in scenarios:
+        for solver in solvers:
+            ok = _ok(rows, sc, solver)
+            if ok:
+                yield f"{sc} / {solver}", ok
+
+
 def experiment_figures(exp, rows: list, out: Path) -> list:
     """Write fig09-fig12 for every scenario (the 'exact' solver, or the first one)."""
     plt = _plt()
@@ -77,14 +86,10 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
 
     # Fig. 10: mean error against height, every scenario and solver.
     fig, ax = plt.subplots(figsize=(6, 4))
-    for sc in scen:
-        for solver in solvers:
-            ok = _ok(rows, sc, solver)
-            if not ok:
-                continue
-            hs = sorted({round(r["true_z_m"], 6) for r in ok})
-            m = [np.mean([r["error_3d_m"] for r in ok if round(r["true_z_m"], 6) == h]) for h in hs]
-            ax.plot(100 * np.array(hs), 100 * np.array(m), "o-", label=f"{sc} / {solver}")
+    for label, ok in _curves(rows, scen, solvers):
+        hs = sorted({round(r["true_z_m"], 6) for r in ok})
+        m = [np.mean([r["error_3d_m"] for r in ok if round(r["true_z_m"], 6) == h]) for h in hs]
+        ax.plot(100 * np.array(hs), 100 * np.array(m), "o-", label=label)
     ax.axhline(1.99, color="k", ls="--", lw=1, label="paper: mean 1.99 cm")
     ax.set_xlabel("camera height (cm)")
     ax.set_ylabel("mean 3-D error (cm)")
@@ -98,13 +103,9 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
 
     # Fig. 11: CDF of the 3-D error.
     fig, ax = plt.subplots(figsize=(6, 4))
-    for sc in scen:
-        for solver in solvers:
-            ok = _ok(rows, sc, solver)
-            if not ok:
-                continue
-            e = np.sort([100 * r["error_3d_m"] for r in ok])
-            ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{sc} / {solver}")
+    for label, ok in _curves(rows, scen, solvers):
+        e = np.sort([100 * r["error_3d_m"] for r in ok])
+        ax.plot(e, np.arange(1, e.size + 1) / e.size, label=label)
     ax.axvline(3.0, color="k", ls="--", lw=1, label="paper: 90 % < 3 cm")
     ax.axvline(3.85, color="grey", ls=":", lw=1, label="paper: max 3.85 cm")
     ax.set_xscale("log")
