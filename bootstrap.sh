@@ -9,14 +9,24 @@ set -euo pipefail
 cd "$(dirname "$0")"
 task="${1:-test}"; shift || true
 
-have_llvm() { ls /usr/lib/llvm-19/lib/libLLVM*.so* /usr/lib/*-linux-gnu/libLLVM-19*.so* /usr/lib/*-linux-gnu/libLLVM.so.19* >/dev/null 2>&1; }
+# Any LLVM >= 17 shared library, as vlp_sim/backend.py looks for (globs that match
+# nothing stay literal, hence the -e test on each).
+have_llvm() {
+  local f v
+  for f in /usr/lib/llvm-*/lib/libLLVM*.so* /usr/lib/*-linux-gnu/libLLVM-*.so* /usr/lib/*-linux-gnu/libLLVM.so.*; do
+    [ -e "$f" ] || continue
+    v=$(printf '%s' "$f" | sed -nE 's/.*(llvm-|LLVM-|LLVM\.so\.)([0-9]+).*/\2/p')
+    [ -n "$v" ] && [ "$v" -ge 17 ] && return 0
+  done
+  return 1
+}
 if ! have_llvm; then
   if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     echo "bootstrap: installing libllvm19 (Mitsuba's LLVM variants need it)" >&2
     (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19) >&2 \
       || echo "bootstrap: could not install libllvm19; vlp_sim will fall back to a scalar variant" >&2
   else
-    echo "bootstrap: libllvm19 missing and apt-get unavailable; vlp_sim will fall back to a scalar variant" >&2
+    echo "bootstrap: no LLVM >= 17 found and cannot install libllvm19 (needs root and apt-get); vlp_sim will fall back to a scalar variant" >&2
   fi
 fi
 
@@ -25,7 +35,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 stamp=.venv/.vlp_sim_installed
-want="$(sha1sum pyproject.toml | cut -d' ' -f1)"
+want="$(cat pyproject.toml | sha1sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >&2 || true
   .venv/bin/python -m pip install -q -e ".[test,dask]" >&2

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vlp_sim.classification import LedIdClassifier, observation_features
-from vlp_sim.detection import LedObservation
+from vlp_sim.vlp.classifier import LedIdClassifier
+from vlp_sim.vlp.features import observation_features
+from vlp_sim.vlp.detection import LedObservation
 
 
 def synthetic(n_ids: int, n: int, rng):

@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT))
 import cv2  # noqa: E402
 
 import vlp_sim as v  # noqa: E402
-from vlp_sim.detection import detect_leds  # noqa: E402
-from vlp_sim.led import LedProfile  # noqa: E402
+from vlp_sim.vlp.detection import detect_leds  # noqa: E402
+from vlp_sim.sim.led import LedProfile  # noqa: E402
 
 
 def rendered_frame(scene_path: str):

@@ -23,7 +23,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import vlp_sim as v  # noqa: E402
-from vlp_sim.pipeline import load_model, locate_detailed  # noqa: E402
+from vlp_sim.vlp.locate import load_model, locate_detailed  # noqa: E402
 
 
 def main() -> None:

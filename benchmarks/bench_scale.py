@@ -19,7 +19,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vlp_sim.dataset import generate_dataset, loopback_cluster  # noqa: E402
+from vlp_sim.data.executor import loopback_cluster  # noqa: E402
+from vlp_sim.data.export import generate_dataset  # noqa: E402
 
 
 def files(d: Path) -> dict:

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from vlp_sim import load_scene
-from vlp_sim.camera import Pose
-from vlp_sim.solver import solve_pose
+from vlp_sim.sim.camera import Pose
+from vlp_sim.vlp.solver import solve_pose
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP4 = {1: np.array([-0.40, -0.30, 2.00]), 2: np.array([0.35, -0.25, 2.20]),

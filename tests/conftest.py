@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import vlp_sim as v
-from vlp_sim.led import LedProfile
+from vlp_sim.sim.led import LedProfile
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_SCENE = ROOT / "scenes" / "paper_rig.toml"
@@ -44,7 +44,10 @@ def scene_copy(tmp_path):
     (tmp_path / "scenes").mkdir()
     shutil.copytree(ROOT / "led_profiles", tmp_path / "led_profiles")
     dst = tmp_path / "scenes" / "paper_rig.toml"
-    shutil.copy(PAPER_SCENE, dst)
+    # Point the copy at the copied codebook (a path), not the shipped one (a name).
+    text = PAPER_SCENE.read_text()
+    assert 'codebook = "paper_rig"' in text
+    dst.write_text(text.replace('codebook = "paper_rig"', 'codebook = "../led_profiles/paper_rig.toml"'))
     return dst
 
 

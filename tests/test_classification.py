@@ -14,11 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from vlp_sim.classification import (FeatureTable, LedIdClassifier, evaluate_model, extract_features,
-                                    feature_names, split_by_pose)
+from vlp_sim.data.features import FeatureTable, extract_features
+from vlp_sim.study.led_id import evaluate_model, split_by_pose
+from vlp_sim.vlp.classifier import LedIdClassifier
+from vlp_sim.vlp.features import feature_names
 from vlp_sim.cli import main
-from vlp_sim.config import VlpSimError
-from vlp_sim.detection import LedObservation, detect_leds
+from vlp_sim.errors import VlpSimError
+from vlp_sim.vlp.detection import LedObservation, detect_leds
 
 from conftest import ROOT
 
@@ -269,7 +271,7 @@ def test_evaluate_writes_sane_report(fitted, synth, tmp_path):
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory) -> Path:
-    from vlp_sim.dataset import generate_dataset
+    from vlp_sim.data.export import generate_dataset
 
     out = tmp_path_factory.mktemp("smoke_id") / "ds"
     generate_dataset(SMOKE, out)
@@ -336,7 +338,7 @@ def test_cli_refuses_pickle_and_reports_one_line(smoke, tmp_path, capsys):
 def test_shipped_paper_rig_model_loads():
     p = ROOT / "models" / "paper_rig.json"
     if not p.exists():
-        pytest.skip("models/paper_rig.json not generated yet (experiments/run_led_id.py)")
+        pytest.skip("models/paper_rig.json not generated yet (scripts/run_led_id.py)")
     clf = LedIdClassifier.load(p)
     assert clf.classes_.tolist() == [1, 2] and clf.codebook["name"] == "paper_rig"
     assert clf.info_["z_range_m"][1] > 1.0 and clf.info_["train_accuracy"] == 1.0

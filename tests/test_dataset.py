@@ -16,8 +16,11 @@ from pathlib import Path
 import pytest
 
 from vlp_sim.cli import main
-from vlp_sim.config import ConfigError
-from vlp_sim.dataset import generate_dataset, load_dataset_config, loopback_cluster, validate_dataset
+from vlp_sim.errors import ConfigError
+from vlp_sim.data.config import load_dataset_config
+from vlp_sim.data.executor import loopback_cluster
+from vlp_sim.data.export import generate_dataset
+from vlp_sim.data.validate import validate_dataset
 
 from conftest import ROOT
 
@@ -180,9 +183,11 @@ HOSTILE = [
     ("shard_size = 4", "shard_size = 3", "shard_size: must be a multiple of frames_per_pose"),
     ("z_m = [0.0, 0.3]", "z_m = [0.0, 2.5]", "pose.z_m: expected a value <="),
     ("x_m = [-0.05, 0.05]", "x_m = [0.05, -0.05]", "pose.x_m: expected [low, high]"),
-    ('scene = "paper_rig"', 'scene = "../../../../etc/passwd"', "points outside the project"),
+    # User files are accepted anywhere; one that is not a scene still fails in one line.
+    ('scene = "paper_rig"', 'scene = "/etc/passwd"', "malformed TOML"),
+    ('scene = "paper_rig"', 'scene = "../no_such_rig.toml"', "scene: file not found"),
     ('scene = "paper_rig"', 'scene = "paper_rgi"', "did you mean 'paper_rig'"),
-    ('codebook = "codebook_12"', 'codebook = "/etc/hostname"', "points outside the project"),
+    ('codebook = "codebook_12"', 'codebook = "/etc/hostname"', "/etc/hostname"),
     ("exposure_s = [4.0e-5, 6.0e-5]", "exposure_s = [4.0e-5, nan]", "finite"),
     ('assign = "random"', 'assign = "randon"', "did you mean 'random'"),
 ]

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 import vlp_sim as v
-from vlp_sim.config import VlpSimError
-from vlp_sim.detection import FEATURES_EXTENDED, FEATURES_PAPER, LedObservation, detect_leds
-from vlp_sim.led import LedProfile
+from vlp_sim.errors import VlpSimError
+from vlp_sim.vlp.detection import FEATURES_EXTENDED, FEATURES_PAPER, LedObservation, detect_leds
+from vlp_sim.sim.led import LedProfile
 
 T_ROW = 1e-5  # s; only the ratio of times to T_ROW matters for the synthetic frames
 

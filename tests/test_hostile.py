@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from vlp_sim.config import VlpSimError
-from vlp_sim.detection import detect_leds
+from vlp_sim.errors import VlpSimError
+from vlp_sim.vlp.detection import detect_leds
 
 SHAPES = st.one_of(
     hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=96),

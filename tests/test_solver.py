@@ -17,9 +17,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from vlp_sim import load_scene
-from vlp_sim.camera import Pose, rot_z
-from vlp_sim.solver import Fix, MIN_SEPARATION_PX, project_residual, solve_pose
-from vlp_sim import solver as solver_mod
+from vlp_sim.sim.camera import Pose, rot_z
+from vlp_sim.vlp.solver import Fix, MIN_SEPARATION_PX, project_residual, solve_pose
+from vlp_sim.vlp import solver as solver_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -141,7 +141,7 @@ def test_exact_two_root_ambiguity():
     # LED 2 one metre above LED 1 and only 5 cm beside it, seen ~60 deg off
     # axis by a wide-angle camera: both roots of the quadratic put the LEDs
     # above the camera, and two LEDs cannot tell them apart (DESIGN.md 6.5).
-    from vlp_sim.camera import Camera
+    from vlp_sim.sim.camera import Camera
     cam = Camera(width=4000, height=4000, fx=500.0, fy=500.0, cx=1999.5, cy=1999.5)
     led_map = {1: np.array([0.0, 0.0, 2.0]), 2: np.array([0.05, 0.0, 3.0]),
                3: np.array([-0.8, 0.6, 2.2])}

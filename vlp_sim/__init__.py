@@ -1,33 +1,48 @@
 """vlp_sim: rolling-shutter simulator and dataset generator for image-sensor visible light positioning.
 
-Public API (one place per concept): scenes (:func:`load_scene`), camera model
-(:class:`Camera`, :class:`Pose`), LED drives (:class:`LedProfile`), rendering
-(:func:`render_frame`, :class:`FrameRenderer`), detection (:func:`detect_leds`),
-LED-ID classification (:class:`LedIdClassifier`), pose solving
-(:func:`solve_pose`) and end-to-end positioning (:func:`locate`). Heavier modules
-(Mitsuba, scikit-learn) load on first use.
-"""
-__version__ = "0.1.0"
+The package is layered, each layer importing only the ones below it:
 
-from .camera import Camera, Pose  # noqa: E402
-from .config import ConfigError, VlpSimError  # noqa: E402
-from .led import Codebook, LedProfile, load_codebook  # noqa: E402
-from .scene import Scene, load_scene  # noqa: E402
-from .frame import Frame, FrameRenderer, render_frame  # noqa: E402
+- base: :mod:`~vlp_sim.errors`, :mod:`~vlp_sim.config`, :mod:`~vlp_sim.io`,
+  :mod:`~vlp_sim.resources`, :mod:`~vlp_sim.seeds`, :mod:`~vlp_sim.backend`;
+- :mod:`vlp_sim.sim`: camera, LED drives, sensor, scene, Mitsuba scene,
+  rendering, labelled frames;
+- :mod:`vlp_sim.vlp`: detection, features, LED-ID classifier, pose solver,
+  locate (image in, pose out);
+- :mod:`vlp_sim.data`: dataset configs, plans, shards, executors, export,
+  validation, feature tables;
+- :mod:`vlp_sim.study`: experiments, sweeps, LED-ID training and reports, plots;
+- :mod:`vlp_sim.cli`: the ``vlp-sim`` command.
+
+The names below are the public API. Heavier modules (Mitsuba, scikit-learn) load
+on first use.
+"""
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:
+    __version__ = _version("vlp_sim")
+except PackageNotFoundError:  # pragma: no cover - running from a tree that was never installed
+    __version__ = "0+unknown"
+
+from .errors import ConfigError, VlpSimError  # noqa: E402
+from .sim.camera import Camera, Pose  # noqa: E402
+from .sim.led import Codebook, LedProfile, load_codebook  # noqa: E402
+from .sim.scene import Scene, load_scene  # noqa: E402
 
 _LAZY = {
-    "detect_leds": "detection", "LedObservation": "detection", "FEATURES_PAPER": "detection",
-    "FEATURES_EXTENDED": "detection",
-    "solve_pose": "solver", "Fix": "solver", "project_residual": "solver",
-    "LedIdClassifier": "classification",
-    "locate": "pipeline", "locate_detailed": "pipeline",
-    "generate_dataset": "dataset", "validate_dataset": "dataset", "load_dataset_config": "dataset",
-    "load_experiment": "experiment", "run_experiment": "experiment",
+    "Frame": "sim.frame", "FrameRenderer": "sim.frame", "render_frame": "sim.frame",
+    "detect_leds": "vlp.detection", "LedObservation": "vlp.detection", "FEATURES_PAPER": "vlp.detection",
+    "FEATURES_EXTENDED": "vlp.detection",
+    "solve_pose": "vlp.solver", "Fix": "vlp.solver", "project_residual": "vlp.solver",
+    "LedIdClassifier": "vlp.classifier",
+    "locate": "vlp.locate", "locate_detailed": "vlp.locate",
+    "read_image": "io",
+    "generate_dataset": "data.export", "validate_dataset": "data.validate", "load_dataset_config": "data.config",
+    "load_experiment": "study.experiment", "run_experiment": "study.experiment",
 }
 
 
 def __getattr__(name):
-    # Keeps `import vlp_sim` light: scikit-learn and friends load when first used.
+    # Keeps `import vlp_sim` light: Mitsuba, scikit-learn and friends load when first used.
     if name in _LAZY:
         import importlib
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
@@ -35,4 +50,4 @@ def __getattr__(name):
 
 
 __all__ = ["Camera", "Pose", "ConfigError", "VlpSimError", "Codebook", "LedProfile", "load_codebook",
-           "Scene", "load_scene", "Frame", "FrameRenderer", "render_frame", *_LAZY]
+           "Scene", "load_scene", *_LAZY]

@@ -12,35 +12,12 @@ import sys
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+from .errors import ConfigError, VlpSimError
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - exercised only on Python 3.10
     import tomli as tomllib
-
-
-class VlpSimError(Exception):
-    """Base class of every error vlp_sim reports to a user (one line, no traceback)."""
-
-
-class ConfigError(VlpSimError):
-    """A configuration file is malformed or physically impossible.
-
-    Parameters
-    ----------
-    path : str or Path
-        File the problem is in.
-    key : str
-        Dotted key of the offending value (empty for the whole file).
-    message : str
-        What was expected.
-    """
-
-    def __init__(self, path: str | Path, key: str, message: str):
-        self.path = str(path)
-        self.key = key
-        self.message = message
-        where = f"{self.path}: {key}: " if key else f"{self.path}: "
-        super().__init__(where + message)
 
 
 def load_toml(path: str | Path) -> dict:
@@ -78,6 +55,9 @@ class Section:
         Dotted key of this table inside the file ("" for the root).
     """
 
+    #: Default meaning "this key must be present".
+    REQUIRED = _MISSING
+
     def __init__(self, data: Any, path: str | Path, prefix: str = ""):
         self.path = Path(path)
         self.prefix = prefix
@@ -95,6 +75,15 @@ class Section:
 
     def has(self, name: str) -> bool:
         return name in self.data
+
+    def raw(self, name: str, default: Any = None) -> Any:
+        """The value of ``name`` as parsed, unchecked (the caller validates it), or ``default``."""
+        self._seen.add(name)
+        return self.data.get(name, default)
+
+    def mark_read(self, *names: str) -> None:
+        """Declare keys that another parser validates, so :meth:`finish` does not reject them."""
+        self._seen.update(names)
 
     def _raw(self, name: str, default: Any) -> Any:
         self._seen.add(name)
@@ -221,6 +210,22 @@ class Section:
         if must_exist and not p.exists():
             raise self.error(name, f"file not found: {p}")
         return p
+
+
+    def resource(self, name: str, kind: str, default: Any = _MISSING) -> Path | None:
+        """A shipped file given by name, or a user file given by path (relative to this file's folder).
+
+        ``kind`` is one of :data:`vlp_sim.resources.KINDS`; see :func:`vlp_sim.resources.resolve`.
+        """
+        from .resources import resolve
+
+        text = self.string(name, default)
+        if text is None:
+            return None
+        try:
+            return resolve(kind, text, self.path.parent)
+        except VlpSimError as exc:
+            raise self.error(name, str(exc)) from None
 
 
 def _check_range(sec: Section, name: str, v: float, lo, hi, lo_ex: bool, hi_ex: bool) -> None:

@@ -78,20 +78,12 @@ def json_bytes(obj) -> bytes:
     return (json.dumps(to_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def write_json(path: str | Path, obj) -> None:
-    atomic_write_bytes(path, json_bytes(obj))
-
-
 def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
     """Encode an 8- or 16-bit grey or BGR image as PNG."""
     ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
-
-
-def write_png(path: str | Path, image: np.ndarray, compression: int = 3) -> None:
-    atomic_write_bytes(path, png_bytes(image, compression))
 
 
 def write_exr(path: str | Path, image: np.ndarray, channel: str = "Y") -> None:
@@ -114,9 +106,46 @@ def write_exr(path: str | Path, image: np.ndarray, channel: str = "Y") -> None:
         raise
 
 
+def exr_bytes(image: np.ndarray, channel: str = "Y") -> bytes:
+    """A linear float32 single-channel image encoded as OpenEXR (the bytes :func:`write_exr` writes)."""
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "f.exr"
+        write_exr(p, image, channel)
+        return p.read_bytes()
+
+
 def read_exr(path: str | Path, channel: str = "Y") -> np.ndarray:
     """Read one channel of an OpenEXR file as float32."""
     import OpenEXR
 
     with OpenEXR.File(str(path)) as f:
         return np.array(f.channels()[channel].pixels, dtype=np.float32)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file (a rendered frame or a camera photo), with clear errors for bad files.
+
+    Returns the array as stored (grey, or BGR with any alpha dropped; 8 or 16
+    bit).
+
+    Raises
+    ------
+    VlpSimError
+        Missing, empty, truncated or non-image files.
+    """
+    from .errors import VlpSimError
+
+    p = Path(path)
+    if not p.exists():
+        raise VlpSimError(f"{path}: file not found")
+    if not p.is_file():
+        raise VlpSimError(f"{path}: not a file")
+    data = p.read_bytes()
+    if not data:
+        raise VlpSimError(f"{path}: empty file")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise VlpSimError(f"{path}: not a readable image (truncated or not PNG/JPEG/TIFF...)")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
+    return img

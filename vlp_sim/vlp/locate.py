@@ -1,27 +1,21 @@
-"""End to end: image in, camera position and yaw out (detect -> classify -> solve).
+"""End to end: image in, camera position and yaw out (detect -> identify -> solve).
 
-``vlp-sim locate IMAGE --scene SCENE [--model MODEL]`` prints one JSON object on
-stdout: ``status``, ``position_m``, ``yaw_deg``, ``leds_used``, ``residual_px``
-(and ``reason`` when the fix failed).
+:func:`locate` (and :func:`locate_detailed`, which also returns the detections,
+IDs and stage timings) is what ``vlp-sim locate IMAGE --scene SCENE`` runs.
 """
 from __future__ import annotations
 
-import json
-import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .cli import command
-from .config import VlpSimError
+from ..errors import VlpSimError
+from ..resources import data_dir
+from ..sim.scene import Scene
 from .detection import LedObservation, detect_leds
-from .scene import Scene, load_scene
 from .solver import Fix, solve_pose
-
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-MODELS_DIR = PROJECT_ROOT / "models"
 
 
 @dataclass(frozen=True)
@@ -34,23 +28,23 @@ class IdentifiedLed:
 
 
 def default_model_path(scene: Scene) -> Path:
-    """The model the project ships for the scene's codebook (``models/<codebook>.json``)."""
+    """The model vlp_sim ships for the scene's codebook (``models/<codebook>.json``)."""
     name = scene.codebook.name if scene.codebook is not None else scene.name
-    return MODELS_DIR / f"{name}.json"
+    return data_dir("models") / f"{name}.json"
 
 
 _MODEL_CACHE: dict = {}
 
 
 def load_model(model=None, scene: Scene | None = None):
-    """A :class:`vlp_sim.classification.LedIdClassifier` from a path, an instance, or the default."""
-    from .classification import LedIdClassifier
+    """A :class:`vlp_sim.vlp.classifier.LedIdClassifier` from a path, an instance, or the default."""
+    from .classifier import LedIdClassifier
 
     if model is not None and not isinstance(model, (str, Path)):
         return model
     path = Path(model) if model is not None else default_model_path(scene)
     if not path.exists():
-        hint = "" if model is not None else " (regenerate it with `bash experiments/run_led_id.sh`)"
+        hint = "" if model is not None else " (regenerate it with `bash scripts/run_led_id.sh`)"
         raise VlpSimError(f"model file not found: {path}{hint}")
     key = (str(path.resolve()), path.stat().st_mtime_ns)
     if key not in _MODEL_CACHE:
@@ -163,52 +157,3 @@ def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gr
         ``status`` "ok" with ``position_m`` (m) and ``yaw_deg``, or "failed" with a reason.
     """
     return locate_detailed(image, scene, model, method, gravity).fix
-
-
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an image file for :func:`locate`, with clear errors for bad files."""
-    import cv2
-
-    p = Path(path)
-    if not p.exists():
-        raise VlpSimError(f"{path}: file not found")
-    if not p.is_file():
-        raise VlpSimError(f"{path}: not a file")
-    data = p.read_bytes()
-    if not data:
-        raise VlpSimError(f"{path}: empty file")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise VlpSimError(f"{path}: not a readable image (truncated or not PNG/JPEG/TIFF...)")
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[:, :, :3]
-    return img
-
-
-def _cmd_locate(args) -> int:
-    from .cli import _existing_file, parse_floats
-
-    scene = load_scene(_existing_file(args.scene, "--scene"))
-    img = read_image(args.image)
-    gravity = tuple(parse_floats(args.gravity, [2], "--gravity ROLL_DEG,PITCH_DEG")) if args.gravity else None
-    res = locate_detailed(img, scene, args.model, args.method, gravity)
-    fix = res.fix
-    out = fix.to_dict()
-    out.update({"leds_detected": len(res.detections), "time_s": round(res.t_total_s, 6)})
-    if res.notes:
-        out["notes"] = list(res.notes)
-    print(json.dumps(out, sort_keys=True))
-    if not fix.ok:
-        print(f"vlp-sim locate: no fix: {fix.reason}", file=sys.stderr)
-    return 0 if fix.ok else 1
-
-
-@command
-def _register(sub) -> None:
-    p = sub.add_parser("locate", help="camera position and yaw from an image (JSON on stdout)")
-    p.add_argument("image", metavar="IMAGE")
-    p.add_argument("--scene", required=True, help="scene file with the LED map and camera")
-    p.add_argument("--model", help="LED-ID model (default: models/<codebook>.json)")
-    p.add_argument("--method", default="auto", choices=["auto", "exact", "paper", "pnp"])
-    p.add_argument("--gravity", help="IMU tilt ROLL_DEG,PITCH_DEG (deg)")
-    p.set_defaults(func=_cmd_locate)

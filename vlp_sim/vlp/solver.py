@@ -37,7 +37,7 @@ from typing import Any, Mapping, Sequence
 import cv2
 import numpy as np
 
-from .camera import Camera, Pose, tilt_matrix
+from ..sim.camera import Camera, Pose, tilt_matrix
 
 __all__ = ["Fix", "solve_pose", "project_residual", "METHODS", "MIN_SEPARATION_PX"]
 

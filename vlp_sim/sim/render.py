@@ -29,9 +29,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from . import backend
+from .. import backend
 from .camera import Camera, Pose
-from .scene import Scene, mitsuba_scene_dict, mitsuba_sensor
+from .mitsuba_scene import led_to_world, mitsuba_scene_dict, mitsuba_sensor
+from .scene import Scene
 
 _WINDOW_QUANTUM = 32  # window sizes are rounded up to this so Dr.Jit's kernel cache hits
 
@@ -65,10 +66,6 @@ class BasisSet:
     windows: list = field(default_factory=list)
     seed: int = 0
     leds: tuple = ()
-
-    @property
-    def nbytes(self) -> int:
-        return self.ambient.nbytes + sum(b.nbytes for b in self.bases.values())
 
 
 def led_outline(led, n: int = 72) -> np.ndarray:
@@ -160,13 +157,11 @@ class Renderer:
     # -- emitter switching ----------------------------------------------------------
     def _place(self, leds) -> None:
         """Move the LED discs to ``leds``' positions (e.g. a survey error)."""
-        from .scene import _FLIP_X, _matrix
         changed = False
         for i, led in enumerate(leds):
             pos = tuple(float(x) for x in led.position_m)
             if pos != self._positions[i]:
-                r = led.radius_m
-                self.params[self._shape_keys[i]] = self._mi.ScalarTransform4f(_matrix(_FLIP_X, pos, (r, r, 1)))
+                self.params[self._shape_keys[i]] = self._mi.ScalarTransform4f(led_to_world(pos, led.radius_m))
                 self._positions[i] = pos
                 changed = True
         if changed:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, Section, load_toml
+from ..config import Section, load_toml
+from ..errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -197,15 +198,4 @@ def check_resolvable(profile: LedProfile, row_time_s: float, exposure_s: float,
     return warnings
 
 
-def random_phase(profile: LedProfile, rng: np.random.Generator) -> float:
-    """A PWM phase drawn uniformly over one period (s)."""
-    return float(rng.uniform(0.0, profile.period_s))
-
-
-def stripe_bright_fraction(profile: LedProfile) -> float:
-    """Expected bright fraction of the stripes (the duty ratio)."""
-    return float(sum(b - a for a, b in profile.intervals))
-
-
-__all__ = ["LedProfile", "Codebook", "load_codebook", "check_resolvable", "random_phase",
-           "stripe_bright_fraction"]
+__all__ = ["LedProfile", "Codebook", "load_codebook", "check_resolvable"]

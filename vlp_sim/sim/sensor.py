@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Section
+from ..config import Section
 
 
 @dataclass(frozen=True)
@@ -165,22 +165,29 @@ def _skewed_interval(read_noise_e: float) -> tuple | None:
     return float(lam[max(i[0] - 1, 0)]), float(lam[min(i[-1] + 1, lam.size - 1)])
 
 
-def load_sensor(sec: Section) -> SensorParams:
-    """Read the ``[sensor]`` table of a scene file."""
-    bits = sec.integer("adc_bits", 8)
+def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
+    """Read a ``[sensor]`` table: a scene's sensor, or an override of ``base``.
+
+    Every key is optional and defaults to ``base`` (or :class:`SensorParams`'s
+    defaults); the bounds are the same for a scene file and an override.
+    """
+    b = base or SensorParams()
+    bits = sec.integer("adc_bits", b.adc_bits)
     if bits not in (8, 10, 12, 14, 16):
         raise sec.error("adc_bits", f"expected one of 8, 10, 12, 14, 16, got {bits}")
     p = SensorParams(
-        full_well_e=sec.number("full_well_e", 10000.0, min=1.0),
-        read_noise_e=sec.number("read_noise_e", 3.0, min=0.0),
-        reference_fill=sec.number("reference_fill", 0.8, min=0.0, max=10.0, min_exclusive=True),
-        reference_radiance=sec.number("reference_radiance", 1.0, min=0.0, min_exclusive=True),
-        reference_exposure_s=sec.number("reference_exposure_s", None, min=0.0, min_exclusive=True),
+        full_well_e=sec.number("full_well_e", b.full_well_e, min=1.0, max=1e9),
+        read_noise_e=sec.number("read_noise_e", b.read_noise_e, min=0.0, max=1e6),
+        reference_fill=sec.number("reference_fill", b.reference_fill, min=0.0, max=10.0, min_exclusive=True),
+        reference_radiance=sec.number("reference_radiance", b.reference_radiance, min=0.0, min_exclusive=True,
+                                      max=1e9),
+        reference_exposure_s=sec.number("reference_exposure_s", b.reference_exposure_s, min=0.0,
+                                        min_exclusive=True, max=1.0),
         adc_bits=bits,
-        gamma=sec.number("gamma", 1.0, min=0.1, max=10.0),
-        dark_current_e=sec.number("dark_current_e", 0.0, min=0.0),
-        shot_noise=sec.boolean("shot_noise", True),
-        shot_noise_model=sec.string("shot_noise_model", "hybrid", choices=["hybrid", "exact"]),
+        gamma=sec.number("gamma", b.gamma, min=0.1, max=10.0),
+        dark_current_e=sec.number("dark_current_e", b.dark_current_e, min=0.0, max=1e9),
+        shot_noise=sec.boolean("shot_noise", b.shot_noise),
+        shot_noise_model=sec.string("shot_noise_model", b.shot_noise_model, choices=["hybrid", "exact"]),
     )
     sec.finish()
     return p

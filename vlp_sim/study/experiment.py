@@ -22,18 +22,23 @@ import dataclasses
 import hashlib
 import io
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .cli import add_run_options, command
-from .config import Section, load_toml
-from .dataset import (DatasetConfig, Perturbation, execute_shards, load_dataset_config, pose_spec,
-                      render_shard_frames, shard_manifest_path)
-from .io import atomic_write_bytes, json_bytes
+from .. import backend
+from ..config import Section, load_toml
+from ..data.config import DatasetConfig, Perturbation, load_dataset_config, parse_perturbation
+from ..data.plan import pose_spec, render_shard_frames
+from ..data.shards import execute_shards, shard_manifest_path
+from ..io import atomic_write_bytes, json_bytes
+from ..sim.sensor import load_sensor
+from ..vlp.locate import default_model_path, load_model, locate_detailed
+from ..vlp.solver import solve_pose
+from .plots import experiment_figures, sweep_figures
+from .sweeps import load_sweep, sweep_dataset, sweep_poses
 
 PAPER = {"mean_error_3d_m": 0.0199, "max_error_3d_m": 0.0385, "p90_below_m": 0.03, "time_per_fix_s": 0.05628,
          "cpu": "Intel i7-7700HQ @ 2.8 GHz", "source": "Guan et al., Appl. Sci. 9(6):1238 (2019), Section 3"}
@@ -111,7 +116,6 @@ def load_experiment(path: str | Path) -> Experiment:
             raise root.error("model", f"file not found: {p}")
         model = str(p)
     else:
-        from .pipeline import default_model_path
         model = str(default_model_path(base.scene))
     budget = root.boolean("budget", True)
     scen_secs = root.sections("scenarios", optional=True)
@@ -125,83 +129,17 @@ def load_experiment(path: str | Path) -> Experiment:
         if any(s.name == name for s in scenarios):
             raise sec.error("name", f"duplicate scenario {name!r}")
         desc = sec.string("description", "")
-        pe = sec.section("perturb", optional=True)
-        perturb = Perturbation(
-            led_position_m=pe.number("led_position_m", base.perturb.led_position_m, min=0.0, max=0.5),
-            tilt_deg=pe.number("tilt_deg", base.perturb.tilt_deg, min=0.0, max=30.0),
-            focal_rel=pe.number("focal_rel", base.perturb.focal_rel, min=0.0, max=0.5),
-            principal_point_px=pe.number("principal_point_px", base.perturb.principal_point_px, min=0.0, max=1000.0),
-        )
-        pe.finish()
-        ss = sec.section("sensor", optional=True)
-        sensor = base.scene.sensor
-        changes = {}
-        for key in ("read_noise_e", "full_well_e", "reference_fill", "dark_current_e"):
-            if ss.has(key):
-                changes[key] = ss.number(key, min=0.0)
-        if ss.has("shot_noise"):
-            changes["shot_noise"] = ss.boolean("shot_noise")
-        ss.finish()
+        perturb = parse_perturbation(sec.section("perturb", optional=True), base=base.perturb)
+        sensor = load_sensor(sec.section("sensor", optional=True), base=base.scene.sensor)
         sec.finish()
-        scene = base.scene.replace(sensor=dataclasses.replace(sensor, **changes))
+        scene = base.scene.replace(sensor=sensor)
         ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
         scenarios.append(ScenarioRun(name, ds, tuple(solvers), model, desc))
     sweep = root.data.get("sweep")
     if sweep is not None:
-        sweep = _load_sweep(Section(sweep, path, "sweep"), base)
-        scenarios = [dataclasses.replace(s, dataset=_sweep_dataset(s.dataset, sweep)) for s in scenarios]
+        sweep = load_sweep(Section(sweep, path, "sweep"), base)
+        scenarios = [dataclasses.replace(s, dataset=sweep_dataset(s.dataset, sweep)) for s in scenarios]
     return Experiment(base.name, path, tuple(scenarios), budget, sweep, root.string("description", ""))
-
-
-# -- sweeps ----------------------------------------------------------------------------
-
-def _load_sweep(sec: Section, base: DatasetConfig) -> dict:
-    sw = {
-        "heights_m": sec.vector("heights_m", None, [0.0, 0.3, 0.6, 0.9, 1.2], min=0.0),
-        "yaw_step_deg": sec.number("yaw_step_deg", 15.0, min=0.1, max=360.0),
-        "tilts_deg": sec.vector("tilts_deg", None, [0.0, 1.0, 2.0, 3.0], min=0.0, max=30.0),
-        "per_value": sec.integer("per_value", 8, min=1, max=10000),
-        "base_height_m": sec.number("base_height_m", 0.15, min=0.0),
-        "xy_m": sec.number("xy_m", 0.2, min=0.0, max=min(base.scene.room.half_x, base.scene.room.half_y)),
-    }
-    lowest = min(led.position_m[2] for led in base.scene.leds)
-    if max(sw["heights_m"] + [sw["base_height_m"]]) >= lowest:
-        raise sec.error("heights_m", f"heights must stay below the lowest LED ({lowest:g} m)")
-    sec.finish()
-    return sw
-
-
-def sweep_poses(sw: dict, seed: int) -> list:
-    """Poses of a one-axis-at-a-time sweep: (axis, value, (x, y, z, yaw, roll, pitch))."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EE9]))
-    out = []
-
-    def xy():
-        return rng.uniform(-sw["xy_m"], sw["xy_m"], 2)
-
-    for h in sw["heights_m"]:
-        for _ in range(sw["per_value"]):
-            x, y = xy()
-            out.append(("height_m", h, (x, y, h, rng.uniform(0, 360), 0.0, 0.0)))
-    yaws = np.arange(0.0, 360.0, sw["yaw_step_deg"])
-    for yaw in yaws:
-        for _ in range(max(1, sw["per_value"] // 2)):
-            x, y = xy()
-            out.append(("yaw_deg", float(yaw), (x, y, sw["base_height_m"], float(yaw), 0.0, 0.0)))
-    for t in sw["tilts_deg"]:
-        for _ in range(sw["per_value"]):
-            x, y = xy()
-            a = rng.uniform(0, 2 * math.pi)
-            out.append(("tilt_deg", t, (x, y, sw["base_height_m"], rng.uniform(0, 360), t * math.cos(a),
-                                        t * math.sin(a))))
-    return out
-
-
-def _sweep_dataset(ds: DatasetConfig, sw: dict) -> DatasetConfig:
-    poses = sweep_poses(sw, ds.seed)
-    listed = tuple(tuple(float(v) for v in p) for _, _, p in poses)
-    ps = dataclasses.replace(ds.poses, mode="list", poses=listed)
-    return dataclasses.replace(ds, poses=ps, frames=len(listed) * ds.frames_per_pose)
 
 
 # -- running ---------------------------------------------------------------------------
@@ -219,10 +157,6 @@ def _wrap(a: float) -> float:
 
 def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     """Render and locate one shard of a scenario; return its fix rows (writes nothing)."""
-    from . import backend
-    from .pipeline import load_model, locate_detailed
-    from .solver import solve_pose
-
     ds = run.dataset
     scene = ds.scene  # the nominal scene: what the user's map and calibration say
     model = load_model(run.model, scene)
@@ -304,7 +238,6 @@ def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None,
     atomic_write_bytes(out / "summary.md", summary_markdown(exp, summary).encode())
     atomic_write_bytes(out / "timing.json", json_bytes(timings))
     if plots:
-        from .plots import experiment_figures, sweep_figures
         if exp.sweep is not None:
             sweep_figures(exp, rows, out)
         else:
@@ -394,8 +327,6 @@ def error_budget(exp: Experiment, solver: str = "exact") -> dict:
     rig and solved with the nominal map and intrinsics, so each term's effect is
     isolated from detection noise; the rendered scenarios give the end-to-end figures.
     """
-    from .solver import solve_pose
-
     out = {}
     for run in exp.scenarios:
         pt = run.dataset.perturb
@@ -491,24 +422,6 @@ def _f(v, nd, scale=1.0):
 
 def _pct(v):
     return "-" if v is None else f"{100 * v:.1f} %"
-
-
-# -- CLI -------------------------------------------------------------------------------
-
-def _cmd_experiment(args) -> int:
-    from .cli import _existing_file
-
-    exp = load_experiment(_existing_file(args.config, "EXPERIMENT.toml"))
-    summary = run_experiment(exp, args.out, args.workers, args.scheduler)
-    print(summary_markdown(exp, summary).split("\n## ")[0])
-    return 0
-
-
-@command
-def _register(sub) -> None:
-    p = sub.add_parser("experiment", help="run an experiment (render, locate, summarise, plot)")
-    add_run_options(p)
-    p.set_defaults(func=_cmd_experiment)
 
 
 __all__ = ["load_experiment", "run_experiment", "summarize", "error_budget", "sweep_poses"]

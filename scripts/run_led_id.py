@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate results/led_id/, models/paper_rig.json and models/codebook_12.json end to end.
 
-    .venv/bin/python experiments/run_led_id.py [--data DIR] [--workers 2] [--stage all|datasets|train|report]
+    .venv/bin/python scripts/run_led_id.py [--data DIR] [--workers 2] [--stage all|datasets|train|report]
 
 1. Renders the datasets of ``experiments/led_id_*.toml`` and
    ``experiments/train_paper_rig.toml`` into ``--data`` (default ``tmp/led_id_data``,
@@ -114,7 +114,7 @@ def report(data: Path, log: list) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from vlp_sim.classification import extract_features
+    from vlp_sim.data.features import extract_features
     from vlp_sim.io import atomic_write_bytes, json_bytes
 
     rows = []

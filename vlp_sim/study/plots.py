@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_bytes
+from ..io import atomic_write_bytes
+from .sweeps import sweep_poses
 
 
 def _plt():
@@ -140,7 +141,6 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
 def sweep_figures(exp, rows: list, out: Path) -> list:
     """Error against height, yaw and tilt (median and p90 per value, each solver)."""
     plt = _plt()
-    from .experiment import sweep_poses
 
     written = []
     for run in exp.scenarios:
@@ -174,3 +174,72 @@ def sweep_figures(exp, rows: list, out: Path) -> list:
             _save(fig, p)
             written.append(p)
     return written
+
+
+# -- LED-ID reports ------------------------------------------------------------
+
+def _wrap(text: str, width: int) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(text, width))
+
+
+def _fig_png(fig) -> bytes:
+    import io
+
+    b = io.BytesIO()
+    # No timestamp metadata: the same results give the same bytes.
+    fig.savefig(b, format="png", metadata={"Software": None})
+    return b.getvalue()
+
+
+def plot_confusion(cm: np.ndarray, ids: list, title: str, path: Path) -> None:
+    plt = _plt()
+
+    n = len(ids)
+    rows = cm.sum(axis=1, keepdims=True)
+    frac = np.divide(cm, rows, out=np.zeros(cm.shape), where=rows > 0)
+    size = 3.2 + 0.17 * n
+    fig, ax = plt.subplots(figsize=(size + 1.0, size), dpi=110)
+    im = ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(n), [str(i) for i in ids], fontsize=7 if n > 16 else 9, rotation=90 if n > 16 else 0)
+    ax.set_yticks(range(n), [str(i) for i in ids], fontsize=7 if n > 16 else 9)
+    ax.set_xlabel("predicted LED-ID")
+    ax.set_ylabel("true LED-ID")
+    ax.set_title(_wrap(title, 70), fontsize=9)
+    if n <= 16:
+        for i in range(n):
+            for j in range(n):
+                if cm[i, j]:
+                    ax.text(j, i, str(cm[i, j]), ha="center", va="center", fontsize=7,
+                            color="white" if frac[i, j] > 0.5 else "black")
+    else:
+        # Too small for numbers: circle the off-diagonal cells that hold errors.
+        ii, jj = np.nonzero((cm > 0) & ~np.eye(n, dtype=bool))
+        ax.scatter(jj, ii, s=30, facecolors="none", edgecolors="red", linewidths=0.8)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="fraction of true ID's detections")
+    fig.tight_layout()
+    buf = _fig_png(fig)
+    plt.close(fig)
+    atomic_write_bytes(path, buf)
+
+
+def plot_accuracy_vs_height(bins: list, title: str, path: Path) -> None:
+    plt = _plt()
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=110)
+    xs = [0.5 * (b["z_lo_m"] + b["z_hi_m"]) for b in bins if b["n"]]
+    ys = [100 * b["accuracy"] for b in bins if b["n"]]
+    w = bins[0]["z_hi_m"] - bins[0]["z_lo_m"] if bins else 0.1
+    bars = ax.bar(xs, ys, width=0.85 * w, color="#4a7fb5")
+    for b, n in zip(bars, [b["n"] for b in bins if b["n"]]):
+        ax.text(b.get_x() + b.get_width() / 2, 2, f"n={n}", ha="center", fontsize=7, color="white", rotation=90)
+    ax.set_xlabel("camera height z (m)")
+    ax.set_ylabel("accuracy (%)")
+    ax.set_ylim(0, 102)
+    ax.set_title(_wrap(title, 60), fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    buf = _fig_png(fig)
+    plt.close(fig)
+    atomic_write_bytes(path, buf)

@@ -12,24 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import backend
+from .. import backend
+from ..io import atomic_write_bytes, json_bytes, png_bytes, write_exr
+from ..seeds import frame_rng, mitsuba_seed
 from .camera import Camera, Pose
-from .io import json_bytes, png_bytes, atomic_write_bytes, write_exr
 from .render import BasisSet, Renderer, composite, led_image_bbox
 from .scene import Scene
 
 LABELS_SCHEMA = 1
-
-
-def frame_rng(seed: int, frame_index: int, stream: int = 0) -> np.random.Generator:
-    """The random generator of one frame, derived from the root seed only."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame_index), int(stream)]))
-
-
-def mitsuba_seed(seed: int, pose_index: int) -> int:
-    """Mitsuba's sample seed for one pose (a 31-bit integer)."""
-    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(pose_index), 0x6D69])
-    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
 
 def camera_labels(camera: Camera) -> dict:

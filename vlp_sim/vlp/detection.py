@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .config import VlpSimError
+from ..errors import VlpSimError
 
 __all__ = ["LedObservation", "detect_leds", "FEATURES_PAPER", "FEATURES_EXTENDED"]
 

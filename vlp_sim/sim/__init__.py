@@ -1,0 +1,1 @@
+"""Simulation: camera model, LED drives, sensor, scenes, Mitsuba rendering and labelled frames."""

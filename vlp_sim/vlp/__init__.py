@@ -1,0 +1,1 @@
+"""Visible light positioning from images: LED detection, features, LED-ID, pose solving, locate."""
