@@ -48,7 +48,7 @@ def synth(shape, leds, *, exposure_rows=2.5, bg=2.0, level=204.0, seed=0, noise=
     """A rolling-shutter frame of round PWM LEDs (rolling axis: rows).
 
     ``leds``: tuples (u, v, radius_px, period_rows, duty[, phase_rows[, level]]).
-    Row r integrates over [r, r + exposure_rows] row times, as DESIGN.md section 4.
+    Row r integrates over [r, r + exposure_rows] row times, as docs/design.md section 4.
     """
     rng = np.random.default_rng(seed)
     img = np.full(shape, float(bg))

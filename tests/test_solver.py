@@ -1,4 +1,4 @@
-"""Tests of vlp_sim.solver (DESIGN.md section 6.5).
+"""Tests of vlp_sim.solver (docs/design.md section 6, item 5).
 
 Every pixel input comes from ``Camera.project`` (``cv2.projectPoints``), so the
 noise-free tests check the solvers against OpenCV's projection, not against
@@ -140,7 +140,7 @@ def test_exact_refines_over_more_leds():
 def test_exact_two_root_ambiguity():
     # LED 2 one metre above LED 1 and only 5 cm beside it, seen ~60 deg off
     # axis by a wide-angle camera: both roots of the quadratic put the LEDs
-    # above the camera, and two LEDs cannot tell them apart (DESIGN.md 6.5).
+    # above the camera, and two LEDs cannot tell them apart (docs/design.md section 6, item 5).
     from vlp_sim.sim.camera import Camera
     cam = Camera(width=4000, height=4000, fx=500.0, fy=500.0, cx=1999.5, cy=1999.5)
     led_map = {1: np.array([0.0, 0.0, 2.0]), 2: np.array([0.05, 0.0, 3.0]),
@@ -189,7 +189,7 @@ def paper_model(pose, L1, L2):
 
 def test_paper_bias_on_rig(rig):
     camera, led_map = rig
-    grid = [-0.3, -0.1, 0.1, 0.3]                     # DESIGN.md section 3 test points
+    grid = [-0.3, -0.1, 0.1, 0.3]                     # docs/design.md section 11 test points
     err3, errxy, dz = [], [], []
     for yaw in (0.0, 77.0, 200.0, 315.0):             # the bias is yaw-invariant: check it
         for z in (0.0, 0.1, 0.2, 0.3):

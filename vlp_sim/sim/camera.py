@@ -1,4 +1,4 @@
-"""Camera model: intrinsics, pose and projection (OpenCV convention, DESIGN.md section 2).
+"""Camera model: intrinsics, pose and projection (OpenCV convention, docs/design.md section 3).
 
 Frames
 ------

@@ -1,4 +1,4 @@
-"""LED drive waveforms and the rolling-shutter exposure weights (DESIGN.md section 4).
+"""LED drive waveforms and the rolling-shutter exposure weights (docs/design.md section 4).
 
 A drive is a periodic on/off waveform s(t) in {0, 1}: plain PWM (frequency,
 duty) or an on-off-keyed Manchester codeword. Both are stored as the list of

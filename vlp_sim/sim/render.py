@@ -1,4 +1,4 @@
-"""Rolling-shutter rendering by basis compositing (DESIGN.md section 4).
+"""Rolling-shutter rendering by basis compositing (docs/design.md section 4).
 
 Per camera pose we render, with Mitsuba, one *basis* image per LED (that LED
 alone at full power) plus an *ambient* image (every LED off). Light transport

@@ -1,4 +1,4 @@
-"""Image sensor model (DESIGN.md section 5).
+"""Image sensor model (docs/design.md section 5).
 
 Linear radiance (Mitsuba's units, with an LED of radiance 1 filling a pixel
 giving 1.0) -> electrons -> Poisson shot noise -> Gaussian read noise ->

@@ -1,4 +1,4 @@
-"""Finding rolling-shutter LED images and measuring their stripes (DESIGN.md section 6, steps 1-3).
+"""Finding rolling-shutter LED images and measuring their stripes (docs/design.md section 6, steps 1-3).
 
 A PWM-driven round LED seen by a rolling-shutter sensor is a disc cut into bright
 and dark bands across the rolling axis: every readout line ("row" below, whatever

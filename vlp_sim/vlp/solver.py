@@ -1,4 +1,4 @@
-"""Camera pose from identified LED images (DESIGN.md section 6.5).
+"""Camera pose from identified LED images (docs/design.md section 6, item 5).
 
 Three solvers share one entry point, :func:`solve_pose`:
 
@@ -11,7 +11,7 @@ Three solvers share one entry point, :func:`solve_pose`:
     mean 3-D error 0.100 m, almost all of it in height (mean -0.095 m), and
     0.025 m horizontally (``tests/test_solver.py::test_paper_bias_on_rig``).
 ``exact``
-    The closed form of DESIGN.md section 6: two rays and two known LED heights
+    The closed form of docs/design.md section 6: two rays and two known LED heights
     give a quadratic in the camera-to-LED height. Exact for a level camera (or
     a tilted one whose roll and pitch come from an IMU). With three or more
     LEDs the closed-form start is refined by Gauss-Newton over all of them.
@@ -19,7 +19,7 @@ Three solvers share one entry point, :func:`solve_pose`:
     OpenCV's general PnP (P3P or SQPnP, then Levenberg-Marquardt): three or
     more identified LEDs give the full 6-DoF pose including roll and pitch.
 
-Frames follow DESIGN.md section 2 and :mod:`vlp_sim.camera`: for a level,
+Frames follow docs/design.md section 3 and :mod:`vlp_sim.sim.camera`: for a level,
 upward-looking camera with yaw ``phi`` and an LED at ``L`` seen at the
 normalised image point ``q``, ``L_xy - C_xy = (L_z - C_z) R(phi) q``.
 
@@ -385,7 +385,7 @@ def _solve_paper(q, pts, camera: Camera):
     return (Cx, Cy, Zc), phi
 
 
-# --------------------------------------------------------------------------- exact (DESIGN.md 6.5)
+# --------------------------------------------------------------------------- exact (docs/design.md section 6, item 5)
 
 def _exact_pair_candidates(q1, q2, P1, P2):
     """All exact level poses from two rays: list of (C, yaw_rad, h1).
@@ -557,7 +557,7 @@ def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
         R_cw, _ = cv2.Rodrigues(rvec)
         R_wc = R_cw.T
         C = (-R_wc @ tvec).reshape(3)
-        # The camera sits below the LEDs and looks up (DESIGN.md 2): drop mirror solutions.
+        # The camera sits below the LEDs and looks up (docs/design.md section 3): drop mirror solutions.
         if R_wc[2, 2] <= 0.0 or np.any(P[:, 2] <= C[2]):
             continue
         res = _residual_px(C, R_wc.tolist(), pts, px, camera, has_dist)
@@ -595,7 +595,7 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     observations : sequence
         One item per detected LED: either ``(led_id, (u, v))`` or an object
         with attributes ``led_id`` and ``center_px``; pixel centres (px) in the
-        OpenCV convention (DESIGN.md section 2), distorted as the camera sees them.
+        OpenCV convention (docs/design.md section 3), distorted as the camera sees them.
     led_map : mapping
         LED ID -> LED centre ``(x, y, z)`` in world coordinates (m).
     camera : Camera
@@ -603,7 +603,7 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     method : {"auto", "paper", "exact", "pnp"}
         ``"paper"``: Guan et al. Eqs. 1-12 on two LEDs (the pair farthest apart
         in the image when more are given); biased when the LED heights differ.
-        ``"exact"``: closed-form level solve (DESIGN.md 6.5) on the best pair,
+        ``"exact"``: closed-form level solve (docs/design.md section 6, item 5) on the best pair,
         Gauss-Newton refined over all LEDs when there are three or more.
         ``"pnp"``: OpenCV P3P (3 LEDs) or SQPnP (4+), refined by
         Levenberg-Marquardt; estimates roll and pitch too; needs 3 LEDs not on a line.
