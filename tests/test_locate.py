@@ -27,9 +27,12 @@ def frames(paper_renderer):
     return out
 
 
-def test_locate_recovers_pose_with_the_shipped_model(paper_scene, frames):
+@pytest.mark.parametrize("model", [MODEL, None])
+def test_locate_recovers_pose_with_the_shipped_model(paper_scene, frames, model):
+    """The shipped classifier, and the frequency decoder (the default: the paper rig's codebook
+    has one frequency per ID), both identify the LEDs and give the same fix."""
     for pose, frame in frames:
-        fix = v.locate(frame.codes, paper_scene)
+        fix = v.locate(frame.codes, paper_scene, model)
         assert fix.ok, fix.reason
         assert sorted(fix.leds_used) == [1, 2]
         # Ideal rig, exact solver: sub-centimetre (measured: about 0.1 mm).
@@ -84,18 +87,39 @@ def test_locate_truncated_png(frames, tmp_path, capsys):
     assert "Traceback" not in cap.err
 
 
-@pytest.mark.parametrize("img", [np.zeros((1, 1), np.uint8), np.zeros((480, 640), np.uint8),
-                                 np.full((480, 640), 255, np.uint8), np.zeros((300, 400, 3), np.uint16)])
-def test_locate_without_leds_fails_cleanly(paper_scene, img, tmp_path, capsys):
+@pytest.mark.parametrize("img,words", [
+    (np.zeros((1536, 2048), np.uint8), "no LED detected"),
+    (np.full((1536, 2048), 255, np.uint8), "blown out"),
+    (np.full((1536, 2048, 3), 4095, np.uint16), "blown out"),
+    (np.zeros((1536, 2048, 3), np.uint16), "no LED detected")])
+def test_locate_without_leds_fails_cleanly(paper_scene, img, words, tmp_path, capsys):
     fix = v.locate(img, paper_scene)
-    assert not fix.ok and fix.reason
+    assert not fix.ok and words in fix.reason
     d = fix.to_dict()
     assert d["position_m"] is None and "NaN" not in json.dumps(d)
     p = tmp_path / "x.png"
     cv2.imwrite(str(p), img)
     rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
     res = json.loads(capsys.readouterr().out)
-    assert rc == 1 and res["status"] == "failed"
+    assert rc == 1 and res["status"] == "failed" and words in res["reason"]
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (480, 640), (2048, 1536), (1536, 2047, 3)])
+def test_locate_refuses_an_image_of_another_size(paper_scene, shape, tmp_path, capsys):
+    """An image that is not the camera's (resized, cropped or turned) would be solved with
+    wrong intrinsics: refused, naming both sizes, exit 2."""
+    img = np.zeros(shape, np.uint8)
+    with pytest.raises(v.VlpSimError, match="2048 x 1536"):
+        v.locate(img, paper_scene)
+    p = tmp_path / "x.png"
+    cv2.imwrite(str(p), img)
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    cap = capsys.readouterr()
+    assert rc == 2 and cap.out == ""
+    W, H = shape[1], shape[0]
+    assert f"{W} x {H}" in cap.err and "2048 x 1536" in cap.err and len(cap.err.strip().splitlines()) == 1
+    if (W, H) == (1536, 2048):
+        assert "quarter turn" in cap.err
 
 
 def test_one_led_in_view_is_a_failed_fix(paper_scene, paper_renderer):

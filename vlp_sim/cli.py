@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -74,6 +75,17 @@ def out_dir(text: str) -> Path:
     if p.exists() and not p.is_dir():
         raise VlpSimError(f"--out: {text} exists and is not a folder")
     return p
+
+
+def positive_floats(text: str, what: str) -> list[float]:
+    """A comma-separated list of one or more positive, finite numbers typed on the command line."""
+    try:
+        vals = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise VlpSimError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise VlpSimError(f"{what}: expected one or more positive numbers, got {text!r}")
+    return vals
 
 
 def positive_int(text: str) -> int:
@@ -148,22 +160,64 @@ def cmd_render(args) -> int:
 def cmd_locate(args) -> int:
     from .io import read_image
     from .sim.scene import load_scene
-    from .vlp.locate import locate_detailed
+    from .vlp.locate import FREQUENCY, locate_detailed
 
     scene = load_scene(named_file(args.scene, "scenes", "--scene"))
-    model = named_file(args.model, "models", "--model") if args.model else None
+    if args.model == FREQUENCY:
+        model = FREQUENCY
+    else:
+        model = named_file(args.model, "models", "--model") if args.model else None
+    if not 0.0 < args.tolerance < 0.5:
+        raise VlpSimError(f"--tolerance must be in (0, 0.5), got {args.tolerance}")
     img = read_image(args.image)
     gravity = tuple(parse_floats(args.gravity, [2], "--gravity ROLL_DEG,PITCH_DEG")) if args.gravity else None
-    res = locate_detailed(img, scene, model, args.method, gravity)
+    try:
+        res = locate_detailed(img, scene, model, args.method, gravity, tolerance=args.tolerance)
+    except VlpSimError as exc:
+        raise VlpSimError(f"{args.image}: {exc}") from None
     fix = res.fix
-    out = fix.to_dict()
-    out.update({"leds_detected": len(res.detections), "time_s": round(res.t_total_s, 6)})
-    if res.notes:
-        out["notes"] = list(res.notes)
-    print(json.dumps(out, sort_keys=True))
+    print(json.dumps(res.to_dict(), sort_keys=True))
     if not fix.ok:
         print(f"vlp-sim locate: no fix: {fix.reason}", file=sys.stderr)
     return 0 if fix.ok else 1
+
+
+def cmd_calibrate_row_time(args) -> int:
+    from .io import read_image
+    from .vlp.row_time import calibration_periods, fit_row_time
+
+    freqs = positive_floats(args.frequencies, "--frequencies F1,F2,... (Hz)")
+    lo, hi = parse_floats(args.row_time_range, [2], "--row-time-range LOW_S,HIGH_S")
+    cam = None
+    if args.camera:
+        from .sim.camera_file import load_camera_file
+
+        cam = load_camera_file(named_file(args.camera, "cameras", "--camera")).camera
+    axis = args.rolling_axis or (cam.rolling_axis if cam is not None else "auto")
+    periods, axes = [], {}
+    for path in args.photos:
+        img = read_image(path)
+        if cam is not None:
+            from .vlp.locate import check_image_size
+
+            try:
+                check_image_size(img, cam, "photo")
+            except VlpSimError as exc:
+                raise VlpSimError(f"{path}: {exc}") from None
+        p, used = calibration_periods(img, axis, meta={"photo": Path(path).name})
+        periods += p
+        axes[Path(path).name] = used
+    fit = fit_row_time(periods, freqs, row_time_range_s=(lo, hi), tolerance=args.tolerance)
+    out = fit.to_dict()
+    out.update({"photos": [Path(p).name for p in args.photos], "rolling_axis": axes,
+                "frequencies_hz": sorted(set(freqs)), "leds_with_period": len(periods)})
+    if cam is not None:
+        out["camera_row_time_s"] = cam.row_time_s
+        out["deviation_from_camera_rel"] = (fit.row_time_s / cam.row_time_s - 1.0) if fit.ok else None
+    print(json.dumps(out, sort_keys=True))
+    if not fit.ok:
+        print(f"vlp-sim calibrate-row-time: no estimate: {fit.reason}", file=sys.stderr)
+    return 0 if fit.ok else 1
 
 
 def cmd_dataset(args) -> int:
@@ -274,15 +328,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exr", action="store_true", help="also write the linear frame as frame.exr (default off)")
     p.add_argument("--out", required=True, help="output folder (created)")
 
-    p = _sub(sub, "locate", "camera position and yaw from an image (JSON on stdout)",
-             "vlp-sim locate out/frame1/frame.png --scene paper_rig", cmd_locate)
-    p.add_argument("image", metavar="IMAGE", help="camera image (PNG, JPEG, TIFF; grey or colour, 8 or 16 bit)")
+    p = _sub(sub, "locate", "camera position and yaw from an image or a real photo (JSON on stdout)",
+             "vlp-sim locate photo.jpg --scene luxapose_chandelier", cmd_locate)
+    p.add_argument("image", metavar="IMAGE",
+                   help="camera image at the camera's full size (PNG, JPEG, TIFF; grey or colour, 8 or 16 bit; "
+                        "turned upright by its EXIF orientation)")
     p.add_argument("--scene", required=True, help="scene with the LED map and camera: a file or a shipped name")
-    p.add_argument("--model", help="LED-ID model file or shipped name (default: models/<codebook>.json)")
+    p.add_argument("--model",
+                   help="LED-ID: 'frequency' (the physics decoder: stripe period and row time), or a model file "
+                        "or shipped name (default: frequency when each codebook frequency appears once, else "
+                        "models/<codebook>.json)")
+    p.add_argument("--tolerance", type=float, default=0.03,
+                   help="frequency decoder: largest relative offset from a codebook frequency that still "
+                        "identifies an LED, in (0, 0.5) (default 0.03)")
     p.add_argument("--method", default="auto", choices=["auto", "exact", "paper", "pnp"],
                    help="pose solver: auto (PnP with 3+ LEDs, exact with 2), exact (two-LED closed form), "
                         "paper (Guan et al. Eqs. 1-12), pnp (OpenCV, 3+ LEDs) (default auto)")
     p.add_argument("--gravity", metavar="ROLL_DEG,PITCH_DEG", help="camera tilt from an IMU (deg; default none)")
+
+    p = _sub(sub, "calibrate-row-time", "estimate a camera's row time from photos of LEDs of known frequency "
+             "(JSON on stdout)",
+             "vlp-sim calibrate-row-time photo.jpg --frequencies 2000,3000,4000,5000 --camera lumia_1020",
+             cmd_calibrate_row_time)
+    p.add_argument("photos", nargs="+", metavar="PHOTO",
+                   help="photo(s) of the same camera, pooled (JPEG, PNG, TIFF)")
+    p.add_argument("--frequencies", required=True, metavar="F1,F2,...",
+                   help="drive frequencies of the LEDs in view (Hz), in any order: which LED has which "
+                        "need not be known")
+    p.add_argument("--camera", help="camera file or shipped name (e.g. lumia_1020): gives the readout direction, "
+                        "checks the photo size and compares the estimate with its row time (default none)")
+    p.add_argument("--rolling-axis", choices=["auto", "rows", "columns"],
+                   help="readout direction (default: the camera's, else auto)")
+    p.add_argument("--row-time-range", default="2e-6,1e-4", metavar="LOW_S,HIGH_S",
+                   help="row times searched (s) (default 2e-6,1e-4)")
+    p.add_argument("--tolerance", type=float, default=0.03,
+                   help="relative offset within which a period matches a listed frequency (default 0.03)")
 
     p = _sub(sub, "dataset", "generate (or resume) a labelled dataset",
              "vlp-sim dataset experiments/smoke_dataset.toml --out out/smoke --workers 2", cmd_dataset)

@@ -125,8 +125,11 @@ def read_exr(path: str | Path, channel: str = "Y") -> np.ndarray:
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file (a rendered frame or a camera photo), with clear errors for bad files.
 
-    Returns the array as stored (grey, or BGR with any alpha dropped; 8 or 16
-    bit).
+    Returns the image as it is meant to be viewed: grey, or BGR with any alpha
+    dropped; 8 or 16 bit; turned upright by the file's EXIF orientation tag
+    (phones often store the sensor's pixels as read out and record the
+    rotation in the tag), so what a camera file calls the stored image
+    (docs/design.md section 12) is this array.
 
     Raises
     ------
@@ -143,7 +146,9 @@ def read_image(path: str | Path) -> np.ndarray:
     data = p.read_bytes()
     if not data:
         raise VlpSimError(f"{path}: empty file")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    # ANYDEPTH | ANYCOLOR keeps 16-bit and grey data as IMREAD_UNCHANGED does, but
+    # (unlike it) applies the EXIF orientation; alpha comes back dropped.
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     if img is None:
         raise VlpSimError(f"{path}: not a readable image (truncated or not PNG/JPEG/TIFF...)")
     if img.ndim == 3 and img.shape[2] == 4:

@@ -18,6 +18,7 @@ import numpy as np
 from ..config import Section, load_toml
 from ..errors import VlpSimError
 from .camera import Camera, Pose
+from .camera_file import ROTATIONS, load_camera_file
 from .led import Codebook, LedProfile, check_resolvable, load_codebook
 from .sensor import SensorParams, load_sensor
 
@@ -162,11 +163,21 @@ def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
     required; as an override every key is optional and defaults to ``base``. The
     same bounds hold either way. The caller reads any ``pose`` sub-table.
 
+    ``model`` names a camera file (a shipped name such as ``lumia_1020``, or a
+    path; :mod:`vlp_sim.sim.camera_file`) whose stored-image camera becomes
+    ``base``, so the table's other keys override it; ``storage_rotation_deg``
+    (0, 90, 180, 270) replaces the file's storage rotation.
+
     Raises
     ------
     ConfigError
         Naming the file and key of the first problem.
     """
+    if sec.has("model") or sec.has("storage_rotation_deg"):
+        rot = sec.integer("storage_rotation_deg") if sec.has("storage_rotation_deg") else None
+        if rot is not None and rot not in ROTATIONS:
+            raise sec.error("storage_rotation_deg", f"expected one of {ROTATIONS} (deg, clockwise), got {rot}")
+        base = load_camera_file(sec.resource("model", "cameras"), rot).camera
     W = sec.integer("width", base.width if base else _REQUIRED, min=8, max=20000)
     H = sec.integer("height", base.height if base else _REQUIRED, min=8, max=20000)
     if W * H > MAX_PIXELS:

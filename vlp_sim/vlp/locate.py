@@ -1,10 +1,21 @@
-"""End to end: image in, camera position and yaw out (detect -> identify -> solve).
+"""End to end: image in, camera pose out (detect -> identify -> solve).
 
 :func:`locate` (and :func:`locate_detailed`, which also returns the detections,
-IDs and stage timings) is what ``vlp-sim locate IMAGE --scene SCENE`` runs.
+IDs and stage timings) is what ``vlp-sim locate IMAGE --scene SCENE`` runs, on a
+rendered frame or a real photo alike (docs/design.md section 14):
+
+1. the image must be the scene camera's stored image: its size is checked
+   first (a rotated or resized photo would be solved with wrong intrinsics);
+2. a blown-out image (most pixels saturated) fails with that reason;
+3. LEDs are detected along the camera's rolling axis;
+4. they are identified by the physics-based frequency decoder
+   (:mod:`vlp_sim.vlp.decoder`) when the scene's codebook is frequency-only or
+   ``model="frequency"``, else by the trained LED-ID classifier;
+5. the pose is solved inside the scene's room (:func:`room_bounds`).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -14,13 +25,26 @@ import numpy as np
 from ..errors import VlpSimError
 from ..resources import data_dir
 from ..sim.scene import Scene
+from .decoder import DEFAULT_TOLERANCE, FrequencyDecoder, is_frequency_only, measured_frequency
 from .detection import LedObservation, detect_leds
 from .solver import Fix, solve_pose
+
+#: ``model`` value that selects the frequency decoder instead of a trained classifier.
+FREQUENCY = "frequency"
+
+#: An image with more than this fraction of its pixels within 2 % of full scale is
+#: blown out: LED stripes cannot be told from saturated glare.
+BLOWN_OUT_FRACTION = 0.4
+
+#: The room box a fix must lie in is widened by this fraction of the room's
+#: largest extent on every side (m/m): real centres are good to a few px, and a
+#: camera on the floor then solves a few cm below it.
+ROOM_MARGIN = 0.05
 
 
 @dataclass(frozen=True)
 class IdentifiedLed:
-    """A detected LED with the ID the classifier gave it."""
+    """A detected LED with the ID the classifier or the decoder gave it."""
 
     led_id: int
     center_px: tuple
@@ -53,6 +77,20 @@ def load_model(model=None, scene: Scene | None = None):
     return _MODEL_CACHE[key]
 
 
+def id_method(scene: Scene, model=None) -> str:
+    """``"frequency"`` or ``"classifier"``: how :func:`locate` identifies LEDs.
+
+    The decoder when ``model == "frequency"``, or when no model is given and the
+    scene's codebook is frequency-only (each frequency once); the classifier
+    otherwise (a given model, or a codebook that needs duty or codewords).
+    """
+    if isinstance(model, str) and model == FREQUENCY:
+        return FREQUENCY
+    if model is None and scene.codebook is not None and is_frequency_only(scene.codebook):
+        return FREQUENCY
+    return "classifier"
+
+
 def identify(observations: list, model, led_map: dict) -> tuple:
     """Classify detections; keep one per ID (the most confident) and IDs in the map.
 
@@ -61,13 +99,17 @@ def identify(observations: list, model, led_map: dict) -> tuple:
     (list of IdentifiedLed, list of str)
         The identified LEDs and notes on what was dropped.
     """
+    ident, notes, _ = _classify(observations, model, led_map)
+    return ident, notes
+
+
+def _classify(observations, model, led_map):
     notes = []
     if not observations:
-        return [], notes
-    ids = model.predict_observations(observations)
+        return [], notes, []
+    ids = [int(i) for i in model.predict_observations(observations)]
     best: dict = {}
     for obs, led_id in zip(observations, ids):
-        led_id = int(led_id)
         if led_id not in led_map:
             notes.append(f"LED classified as ID {led_id}, which the map lacks")
             continue
@@ -76,12 +118,103 @@ def identify(observations: list, model, led_map: dict) -> tuple:
             if obs.confidence <= best[led_id].observation.confidence:
                 continue
         best[led_id] = IdentifiedLed(led_id, obs.center_px, obs)
-    return [best[k] for k in sorted(best)], notes
+    return [best[k] for k in sorted(best)], notes, ids
+
+
+def identify_by_frequency(observations: list, decoded: list, led_map: dict) -> tuple:
+    """The identified LEDs of decoded detections: one per ID, IDs in the map.
+
+    Of two detections decoded as one ID, the one with the more certain match
+    (larger confidence, then smaller frequency error) is kept.
+
+    Returns
+    -------
+    (list of IdentifiedLed, list of str)
+    """
+    notes = []
+    best: dict = {}
+    for obs, dec in zip(observations, decoded):
+        if not dec.identified:
+            continue
+        if dec.led_id not in led_map:
+            notes.append(f"LED decoded as ID {dec.led_id}, which the map lacks")
+            continue
+        key = (dec.confidence, -abs(dec.error_rel))
+        if dec.led_id in best:
+            notes.append(f"two LEDs decoded as ID {dec.led_id} ({dec.nominal_hz:g} Hz); kept the closer match")
+            if key <= best[dec.led_id][0]:
+                continue
+        best[dec.led_id] = (key, IdentifiedLed(dec.led_id, obs.center_px, obs))
+    return [best[k][1] for k in sorted(best)], notes
+
+
+def check_image_size(image: np.ndarray, camera, where: str = "image") -> None:
+    """Raise unless ``image`` is the camera's stored image size.
+
+    Raises
+    ------
+    VlpSimError
+        Naming both sizes (width x height, px); a transposed size gets a hint on
+        the storage rotation.
+    """
+    if not isinstance(image, np.ndarray) or image.ndim not in (2, 3):
+        return  # the detector reports malformed arrays itself
+    H, W = image.shape[:2]
+    if (W, H) == (camera.width, camera.height):
+        return
+    msg = (f"{where} is {W} x {H} px but the scene's camera is {camera.width} x {camera.height} px "
+           "(width x height)")
+    if (H, W) == (camera.width, camera.height):
+        msg += (": the photo is turned a quarter turn from what the camera describes; set the scene's "
+                "[camera] storage_rotation_deg (or the camera file's [storage] rotation_deg)")
+    else:
+        msg += ": locate needs the camera's full-size image (not resized or cropped)"
+    raise VlpSimError(msg)
+
+
+def exposure_problem(image: np.ndarray) -> str:
+    """A one-line reason when the image is blown out, else ``""``.
+
+    Counts, on a sparse sample, the pixels within 2 % of full scale (255 for
+    8-bit; for 16-bit the smallest 2^b - 1 holding the maximum; 1.0 for float).
+    """
+    if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
+        return ""
+    g = image if image.ndim == 2 else image.max(axis=2) if image.shape[2] <= 4 else image[..., 0]
+    step = max(1, int(math.sqrt(g.size / 20000.0)))
+    s = np.asarray(g[::step, ::step], dtype=np.float64)
+    if image.dtype == np.uint8:
+        full = 255.0
+    elif image.dtype == np.uint16:
+        m = float(s.max())
+        full = next(float(2 ** b - 1) for b in (8, 10, 12, 14, 16) if m <= 2 ** b - 1)
+    else:
+        full = 1.0
+    frac = float(np.count_nonzero(s >= 0.98 * full)) / s.size
+    if frac > BLOWN_OUT_FRACTION:
+        return (f"image is blown out: {100 * frac:.0f} % of its pixels are saturated (more than "
+                f"{100 * BLOWN_OUT_FRACTION:g} %); shorten the exposure")
+    return ""
+
+
+def room_bounds(scene: Scene) -> tuple:
+    """((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (m): where a fix may put the camera.
+
+    The room, widened by :data:`ROOM_MARGIN` of its largest extent.
+    """
+    r = scene.room
+    m = ROOM_MARGIN * max(r.size_m)
+    return ((-r.half_x - m, r.half_x + m), (-r.half_y - m, r.half_y + m), (-m, r.height + m))
 
 
 @dataclass(frozen=True)
 class LocateResult:
-    """A fix with what led to it and how long each stage took (s)."""
+    """A fix with what led to it and how long each stage took (s).
+
+    ``decoded`` holds one :class:`~vlp_sim.vlp.decoder.Decoded` per detection
+    (frequency method) and ``predicted`` one classifier ID per detection
+    (classifier method), both aligned with ``detections``.
+    """
 
     fix: Fix
     identified: tuple
@@ -90,24 +223,76 @@ class LocateResult:
     t_classify_s: float
     t_solve_s: float
     notes: tuple = ()
+    id_method: str = "classifier"
+    decoded: tuple = ()
+    predicted: tuple = ()
+    row_time_s: float | None = None
 
     @property
     def t_total_s(self) -> float:
         return self.t_detect_s + self.t_classify_s + self.t_solve_s
 
+    def leds(self) -> list:
+        """One JSON-safe dictionary per detection (px, lines, Hz), for reports and the CLI.
+
+        Keys: ``center_px``, ``radius_px``, ``bbox``, ``detection_confidence``,
+        ``stripe_period_rows``, ``frequency_hz`` (measured, from the camera's
+        row time; None without a period), ``led_id`` (None when not
+        identified), ``used`` (whether the fix used this detection), and with
+        the frequency method the decoder's ``id_status``, ``nominal_hz``,
+        ``frequency_error_rel``, ``id_confidence``, ``id_margin_sigma``,
+        ``id_reason``.
+        """
+        kept = {id(i.observation) for i in self.identified}
+        used_ids = set(self.fix.leds_used) if self.fix.ok else set()
+        out = []
+        for k, obs in enumerate(self.detections):
+            P = float(obs.stripe_period_rows)
+            d = {"center_px": [float(obs.center_px[0]), float(obs.center_px[1])],
+                 "radius_px": float(obs.radius_px), "bbox": [int(b) for b in obs.bbox],
+                 "detection_confidence": float(obs.confidence),
+                 "stripe_period_rows": P if P > 0 else None, "frequency_hz": None, "led_id": None}
+            if self.row_time_s:
+                f, _ = measured_frequency(obs, self.row_time_s)
+                d["frequency_hz"] = f
+            if self.decoded:
+                d.update({k2: v for k2, v in self.decoded[k].to_dict().items() if k2 != "led_id"})
+                d["led_id"] = self.decoded[k].led_id if self.decoded[k].identified else None
+            elif self.predicted:
+                d["led_id"] = int(self.predicted[k])
+            ident = next((i for i in self.identified if i.observation is obs), None)
+            d["used"] = bool(ident is not None and id(obs) in kept and ident.led_id in used_ids)
+            out.append(d)
+        return out
+
+    def to_dict(self) -> dict:
+        """The JSON ``vlp-sim locate`` prints: the fix's fields plus detections, IDs and timings."""
+        out = self.fix.to_dict()
+        out.update({"leds_detected": len(self.detections), "leds_identified": len(self.identified),
+                    "id_method": self.id_method, "leds": self.leds(),
+                    "time_s": round(self.t_total_s, 6),
+                    "time_stages_s": {"detect": round(self.t_detect_s, 6), "identify": round(self.t_classify_s, 6),
+                                      "solve": round(self.t_solve_s, 6)}})
+        out["notes"] = list(self.notes)
+        return out
+
 
 def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "auto",
-                    gravity: tuple | None = None, camera=None, min_confidence: float = 0.3) -> LocateResult:
+                    gravity: tuple | None = None, camera=None, min_confidence: float = 0.3,
+                    tolerance: float = DEFAULT_TOLERANCE, row_time_se_s: float = 0.0) -> LocateResult:
     """:func:`locate` with the detections, IDs and stage timings.
 
     Parameters
     ----------
     image : ndarray
-        Grey or BGR, uint8 or uint16.
+        Grey or BGR, uint8 or uint16: the camera's stored image, full size.
     scene : Scene
-        Gives the LED map, the camera intrinsics and the rolling axis.
-    model : path or LedIdClassifier, optional
-        LED-ID classifier (default: the project's model for the scene's codebook).
+        Gives the LED map, the codebook, the room, the camera intrinsics and
+        the rolling axis.
+    model : path, LedIdClassifier or "frequency", optional
+        LED-ID classifier, or ``"frequency"`` for the decoder. Default: the
+        decoder when the scene's codebook is frequency-only, else the project's
+        model for the codebook (:func:`id_method`).
     method : str
         Solver method (see :func:`vlp_sim.solve_pose`).
     gravity : (roll_deg, pitch_deg), optional
@@ -116,36 +301,82 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
         Intrinsics to solve with (default the scene's).
     min_confidence : float
         Detections below this confidence (e.g. stripeless reflections) are ignored.
+    tolerance : float
+        The decoder's frequency tolerance (relative; :class:`~vlp_sim.vlp.decoder.FrequencyDecoder`).
+    row_time_se_s : float
+        Standard error of the camera's row time (s), for the decoder.
+
+    Raises
+    ------
+    VlpSimError
+        An image whose size is not the camera's (both sizes named), a missing
+        model file, bad decoder parameters.
     """
-    clf = load_model(model, scene)
     cam = camera or scene.camera
+    check_image_size(image, cam)
+    how = id_method(scene, model)
+    if how == FREQUENCY:
+        if scene.codebook is None:
+            raise VlpSimError(f"scene {scene.name} has no codebook: the frequency decoder needs one")
+        decoder = FrequencyDecoder(scene.codebook, cam.row_time_s, row_time_se_s=row_time_se_s,
+                                   tolerance=tolerance)
+    else:
+        clf = load_model(model, scene)
+    led_map = scene.led_map()
     t0 = time.perf_counter()
+    problem = exposure_problem(image)
+    if problem:
+        return LocateResult(Fix.failed(problem), (), (), time.perf_counter() - t0, 0.0, 0.0, (), how,
+                            row_time_s=cam.row_time_s)
     dets = [d for d in detect_leds(image, rolling_axis=cam.rolling_axis) if d.confidence >= min_confidence]
     t1 = time.perf_counter()
-    led_map = scene.led_map()
-    ident, notes = identify(dets, clf, led_map)
+    decoded, predicted = (), ()
+    if how == FREQUENCY:
+        decoded = tuple(decoder.decode_all(dets))
+        ident, notes = identify_by_frequency(dets, decoded, led_map)
+    else:
+        ident, notes, predicted = _classify(dets, clf, led_map)
+        predicted = tuple(predicted)
     t2 = time.perf_counter()
-    fix = solve_pose([(i.led_id, i.center_px) for i in ident], led_map, cam, method=method, gravity=gravity)
+    fix = solve_pose([(i.led_id, i.center_px) for i in ident], led_map, cam, method=method, gravity=gravity,
+                     bounds=room_bounds(scene))
     t3 = time.perf_counter()
-    if not fix.ok and not dets:
-        fix = replace(fix, reason="no LED detected in the image")
-    return LocateResult(fix, tuple(ident), tuple(dets), t1 - t0, t2 - t1, t3 - t2, tuple(notes))
+    if not fix.ok:
+        if not dets:
+            fix = replace(fix, reason="no LED detected in the image")
+        elif not ident and how == FREQUENCY:
+            fix = replace(fix, reason="no LED identified: " + _why_none(decoded))
+    return LocateResult(fix, tuple(ident), tuple(dets), t1 - t0, t2 - t1, t3 - t2, tuple(notes), how,
+                        decoded, predicted, cam.row_time_s)
+
+
+def _why_none(decoded) -> str:
+    """One line on why none of the decoded detections was identified."""
+    freqs = [f"{d.frequency_hz:.0f} Hz" for d in decoded if d.frequency_hz is not None]
+    n_flat = sum(1 for d in decoded if d.status == "unmodulated")
+    parts = []
+    if freqs:
+        parts.append(f"measured {', '.join(freqs)}, none matching the codebook")
+    if n_flat:
+        parts.append(f"{n_flat} without stripes")
+    return "; ".join(parts) or "nothing decoded"
 
 
 def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gravity: tuple | None = None) -> Fix:
-    """Camera position and yaw from one image of the scene's LEDs.
+    """Camera pose from one image of the scene's LEDs.
 
-    Detects the LEDs (:func:`vlp_sim.detect_leds`), identifies them with the LED-ID
-    classifier and solves the pose (:func:`vlp_sim.solve_pose`).
+    Detects the LEDs (:func:`vlp_sim.detect_leds`), identifies them (frequency
+    decoder or LED-ID classifier, see :func:`locate_detailed`) and solves the
+    pose (:func:`vlp_sim.solve_pose`) inside the scene's room.
 
     Parameters
     ----------
     image : ndarray
-        Grey or BGR, uint8 or uint16.
+        Grey or BGR, uint8 or uint16, the size of the scene's camera.
     scene : Scene
-        The rig: LED map (m), camera intrinsics (px).
-    model : path or LedIdClassifier, optional
-        Default: ``models/<codebook name>.json``.
+        The rig: LED map (m), codebook, room, camera intrinsics (px).
+    model : path, LedIdClassifier or "frequency", optional
+        See :func:`locate_detailed`.
     method : str
         ``auto`` (PnP with 3+ LEDs, exact with 2), ``exact``, ``paper`` or ``pnp``.
     gravity : (roll_deg, pitch_deg), optional
@@ -154,6 +385,7 @@ def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gr
     Returns
     -------
     Fix
-        ``status`` "ok" with ``position_m`` (m) and ``yaw_deg``, or "failed" with a reason.
+        ``status`` "ok" with ``position_m`` (m), ``yaw_deg`` (and roll and pitch
+        with PnP), or "failed" with a reason.
     """
     return locate_detailed(image, scene, model, method, gravity).fix

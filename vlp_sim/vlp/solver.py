@@ -31,7 +31,7 @@ and raises ``ValueError``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, Sequence
 
 import cv2
@@ -39,10 +39,17 @@ import numpy as np
 
 from ..sim.camera import Camera, Pose, tilt_matrix
 
-__all__ = ["Fix", "solve_pose", "project_residual", "METHODS", "MIN_SEPARATION_PX"]
+__all__ = ["Fix", "solve_pose", "project_residual", "METHODS", "MIN_SEPARATION_PX", "AMBIGUITY_FACTOR",
+           "AMBIGUITY_PX"]
 
 #: Accepted values of ``solve_pose(method=...)``.
 METHODS = ("auto", "paper", "exact", "pnp")
+
+#: With four or more LEDs, another admissible pose whose RMS residual is at most
+#: ``AMBIGUITY_FACTOR * best + AMBIGUITY_PX`` (px) makes the fix ambiguous: with
+#: centres good to a few px (real photos), such a pose cannot be ruled out.
+AMBIGUITY_FACTOR = 2.0
+AMBIGUITY_PX = 1.0
 
 #: Two LED images closer than this (px) carry no usable baseline: the
 #: height of Eq. 7 / the quadratic's leading coefficient is then noise over noise.
@@ -89,6 +96,14 @@ class Fix:
         Tilt (deg), same convention as :class:`~vlp_sim.camera.Pose`: estimated by
         ``pnp``, copied from the ``gravity`` input for ``paper``/``exact``, and
         ``None`` where neither applies (a level camera was assumed).
+    ambiguous : bool
+        True when another pose that obeys every constraint (camera below the
+        LEDs, looking up, inside ``bounds``) explains the image about as well
+        (see :func:`solve_pose`, Notes): the fix is then one of
+        ``len(alternatives) + 1`` candidates, chosen by a stated rule.
+    alternatives : tuple of dict
+        Those other poses: ``position_m``, ``yaw_deg``, ``roll_deg``,
+        ``pitch_deg``, ``residual_px`` (m, deg, px).
     """
 
     status: str
@@ -100,6 +115,8 @@ class Fix:
     reason: str = ""
     roll_deg: float | None = None
     pitch_deg: float | None = None
+    ambiguous: bool = False
+    alternatives: tuple = ()
 
     def __post_init__(self):
         if self.status not in ("ok", "failed"):
@@ -152,6 +169,8 @@ class Fix:
             "leds_used": list(self.leds_used),
             "method": self.method,
             "reason": self.reason,
+            "ambiguous": bool(self.ambiguous),
+            "alternatives": [dict(a) for a in self.alternatives],
         }
 
 
@@ -514,13 +533,32 @@ def _angles_from_R(R: np.ndarray) -> tuple[float, float, float]:
     return yaw, roll, pitch
 
 
-def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
-    """Full 6-DoF pose by OpenCV PnP; returns (C, R_wc, residual_px).
+def _in_bounds(C, bounds) -> bool:
+    """True when the camera centre C lies inside ``bounds`` ((lo, hi) per axis, m) or there are none."""
+    if bounds is None:
+        return True
+    return all(lo <= c <= hi for c, (lo, hi) in zip(C, bounds))
+
+
+def _same_pose(a, b, depth: float) -> bool:
+    """Two candidates (res, prior, C, R_wc) that are one pose found twice (from different starts)."""
+    if np.linalg.norm(a[2] - b[2]) > max(1e-3, 1e-4 * depth):
+        return False
+    cos = (np.trace(a[3].T @ b[3]) - 1.0) / 2.0
+    return cos > math.cos(math.radians(0.05))
+
+
+def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=(), bounds=None):
+    """Full 6-DoF pose by OpenCV PnP; returns (C, R_wc, residual_px, alternatives).
 
     ``seeds`` are extra starting poses ``(C, R_wc)`` (the level-model solution)
     refined alongside OpenCV's own: SQPnP occasionally (~0.2 % of random noise-free
     poses with four LEDs 0.3 m apart in height) returns a local minimum several
-    px off, and Levenberg-Marquardt from a near-level start does not.
+    px off, and Levenberg-Marquardt from a near-level start does not. LEDs on one
+    plane (a ceiling) add the two poses of OpenCV's IPPE, the planar PnP that
+    returns both minima of the planar pose ambiguity. ``alternatives`` lists the
+    other admissible poses that explain the image about as well, as
+    ``(C, R_wc, residual_px)`` (see :func:`solve_pose`, Notes).
     """
     P = np.asarray(pts, float)
     U = np.asarray(px, float)
@@ -537,6 +575,12 @@ def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
     else:
         n, rvecs, tvecs, _err = cv2.solvePnPGeneric(P, U, K, dist, flags=cv2.SOLVEPNP_SQPNP)
         starts += list(zip(rvecs, tvecs))[:n]
+        if sv[2] < 1e-6 * sv[0]:
+            try:
+                n, rvecs, tvecs, _err = cv2.solvePnPGeneric(P, U, K, dist, flags=cv2.SOLVEPNP_IPPE)
+                starts += list(zip(rvecs, tvecs))[:n]
+            except cv2.error:
+                pass   # IPPE only adds starts; SQPnP and the seeds remain
         for C0, R0 in seeds:
             R_cw = np.asarray(R0, float).T
             starts.append((cv2.Rodrigues(R_cw)[0], -R_cw @ np.asarray(C0, float)))
@@ -545,6 +589,7 @@ def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
     # Third row of R_wc = Rz(yaw) Rx Ry does not depend on yaw: it is what an IMU sees.
     Tz = None if tilt is None else tilt_matrix(*tilt)[2]
     cands = []
+    outside = 0
     for rvec, tvec in starts:
         rvec = np.asarray(rvec, float).reshape(3, 1).copy()
         tvec = np.asarray(tvec, float).reshape(3, 1).copy()
@@ -560,6 +605,9 @@ def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
         # The camera sits below the LEDs and looks up (docs/design.md section 3): drop mirror solutions.
         if R_wc[2, 2] <= 0.0 or np.any(P[:, 2] <= C[2]):
             continue
+        if not _in_bounds(C, bounds):
+            outside += 1
+            continue
         res = _residual_px(C, R_wc.tolist(), pts, px, camera, has_dist)
         if not math.isfinite(res):
             continue
@@ -569,25 +617,38 @@ def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=()):
             prior = 1.0 - float(R_wc[2, 2])               # tilt away from straight up
         cands.append((res, prior, C, R_wc))
     if not cands:
-        raise _Failure("no PnP solution puts the camera below the LEDs looking up")
+        where = " inside the room" if outside else ""
+        raise _Failure(f"no PnP solution puts the camera below the LEDs looking up{where}")
+    depth = float(np.linalg.norm(P.mean(axis=0) - cands[0][2]))
     if len(P) > 3:
-        res, _prior, C, R_wc = min(cands, key=lambda c: c[0])
-        return C, R_wc, res
-    # All P3P roots fit three points exactly, so the residual cannot choose
-    # among them: of those fitting as well as the best (to 0.01 px), take the
-    # one agreeing with gravity, or else the most upright. The latter is a
-    # guess that picks a wrong root for a few % of tilted poses (see Notes of
-    # solve_pose).
-    best_res = min(c[0] for c in cands)
-    fit = [c for c in cands if c[0] <= best_res + 1e-2]
-    res, _prior, C, R_wc = min(fit, key=lambda c: c[1])
-    return C, R_wc, res
+        best = min(cands, key=lambda c: c[0])
+        limit = AMBIGUITY_FACTOR * best[0] + AMBIGUITY_PX
+        close = [c for c in cands if c[0] <= limit]
+    else:
+        # All P3P roots fit three points exactly, so the residual cannot choose
+        # among them: of those fitting as well as the best (to 0.01 px), take the
+        # one agreeing with gravity, or else the most upright. The latter is a
+        # guess that picks a wrong root for a few % of tilted poses (see Notes of
+        # solve_pose).
+        best_res = min(c[0] for c in cands)
+        close = [c for c in cands if c[0] <= best_res + 1e-2]
+        best = min(close, key=lambda c: c[1])
+        if Tz is not None:
+            # With an IMU, only roots whose tilt agrees with it about as well stay in doubt.
+            close = [c for c in close if c[1] <= best[1] + math.radians(2.0)]
+    alts = []
+    for c in sorted(close, key=lambda c: (c[0], c[1])):
+        if _same_pose(c, best, depth) or any(_same_pose(c, a, depth) for a in alts):
+            continue
+        alts.append(c)
+    return best[2], best[3], best[0], [(a[2], a[3], a[0]) for a in alts]
 
 
 # --------------------------------------------------------------------------- public API
 
 def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Camera,
-               method: str = "auto", gravity: tuple[float, float] | None = None) -> Fix:
+               method: str = "auto", gravity: tuple[float, float] | None = None,
+               bounds: Sequence[Sequence[float]] | None = None) -> Fix:
     """Camera position and yaw from identified LED images.
 
     Parameters
@@ -616,6 +677,10 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
         roll and pitch; ``pnp`` estimates its own tilt and uses gravity only to
         choose among P3P roots and to seed the refinement. Without it,
         ``paper`` and ``exact`` assume a level camera.
+    bounds : ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)), optional
+        Where the camera centre can be (m): the room. Poses outside are not
+        solutions (a P3P root or a planar mirror pose behind a wall); a fix
+        outside fails with a reason saying so.
 
     Returns
     -------
@@ -624,7 +689,8 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
         reprojection residual (px), or ``status == "failed"`` with a reason:
         fewer than two LEDs, an ID not in the map or seen twice, non-finite
         pixels or map entries, two images closer than ``MIN_SEPARATION_PX``,
-        no root with both LEDs above the camera, degenerate PnP geometry.
+        no root with both LEDs above the camera, degenerate PnP geometry, no
+        solution inside ``bounds``.
 
     Raises
     ------
@@ -648,6 +714,17 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     start, both refined by Levenberg-Marquardt, found it in 3000 of 3000
     random poses tilted up to 10 deg and 2998 of 3000 up to 30 deg.
 
+    A fix says when the choice was not clear (``Fix.ambiguous``, with the
+    other candidates in ``Fix.alternatives``): with three LEDs, whenever more
+    than one P3P root obeys the constraints (below the LEDs, optical axis
+    pointing up, inside ``bounds``; with ``gravity``, whenever another root's
+    tilt agrees with it within 2 deg of the chosen one's); with four or more,
+    when another admissible local minimum (SQPnP, IPPE for LEDs on one plane,
+    the level-model start) has an RMS residual within
+    ``AMBIGUITY_FACTOR * best + AMBIGUITY_PX``. Seen from far off axis (a
+    chandelier photographed from a balcony 11 m away), a plane of LEDs has such
+    a mirror pose on the other side of it.
+
     The ``paper`` method's "LED 1" (whose height Eq. 8 uses) is the lower ID
     of the pair, so its result does not depend on the order of ``observations``.
     """
@@ -656,10 +733,23 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     with np.errstate(all="ignore"):
         # Overflow on extreme inputs yields inf/NaN, which the finiteness
         # checks turn into a failed fix; a warning would only be noise.
-        return _solve(observations, led_map, camera, method, gravity)
+        return _solve(observations, led_map, camera, method, gravity, _parse_bounds(bounds))
 
 
-def _solve(observations, led_map, camera, method, gravity) -> Fix:
+def _parse_bounds(bounds):
+    """((lo, hi),) * 3 as floats, or None; a malformed box is a programming error (ValueError)."""
+    if bounds is None:
+        return None
+    try:
+        out = tuple((float(lo), float(hi)) for lo, hi in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds must be three (low, high) pairs (m), got {bounds!r}") from None
+    if len(out) != 3 or not all(lo <= hi for lo, hi in out):
+        raise ValueError(f"bounds must be three (low, high) pairs with low <= high (m), got {bounds!r}")
+    return out
+
+
+def _solve(observations, led_map, camera, method, gravity, bounds=None) -> Fix:
     used: tuple = ()
     try:
         ids, px, pts = _parse(observations, led_map)
@@ -667,15 +757,15 @@ def _solve(observations, led_map, camera, method, gravity) -> Fix:
         tilt = _parse_gravity(gravity)
         if method == "auto":
             if len(ids) < 3:
-                return _run("exact", ids, px, pts, camera, tilt)
-            fix = _run("pnp", ids, px, pts, camera, tilt)
+                return _run("exact", ids, px, pts, camera, tilt, bounds)
+            fix = _run("pnp", ids, px, pts, camera, tilt, bounds)
             if fix.ok:
                 return fix
-            alt = _run("exact", ids, px, pts, camera, tilt)
+            alt = _run("exact", ids, px, pts, camera, tilt, bounds)
             if alt.ok:
                 return alt
             return Fix.failed(f"pnp: {fix.reason}; exact: {alt.reason}", "auto", used)
-        return _run(method, ids, px, pts, camera, tilt)
+        return _run(method, ids, px, pts, camera, tilt, bounds)
     except _Failure as e:
         return Fix.failed(str(e), method, used)
     except (ArithmeticError, ValueError, TypeError, cv2.error, np.linalg.LinAlgError) as e:
@@ -685,14 +775,20 @@ def _solve(observations, led_map, camera, method, gravity) -> Fix:
         return Fix.failed(f"numerical failure: {type(e).__name__}: {msg}", method, used)
 
 
-def _run(method, ids, px, pts, camera, tilt) -> Fix:
+def _run(method, ids, px, pts, camera, tilt, bounds=None) -> Fix:
     try:
-        return _run_inner(method, ids, px, pts, camera, tilt)
+        fix = _run_inner(method, ids, px, pts, camera, tilt, bounds)
+        if fix.ok and not _in_bounds(fix.position_m, bounds):
+            where = ", ".join(f"{lo:g}..{hi:g}" for lo, hi in bounds)
+            raise _Failure(f"the {method} solution puts the camera at "
+                           f"({', '.join(f'{c:.3g}' for c in fix.position_m)}) m, outside the room "
+                           f"(x, y, z in {where} m)")
+        return fix
     except _Failure as e:
         return Fix.failed(str(e), method, tuple(ids))
 
 
-def _run_inner(method, ids, px, pts, camera, tilt) -> Fix:
+def _run_inner(method, ids, px, pts, camera, tilt, bounds=None) -> Fix:
     has_dist = camera.has_distortion   # numpy reduction: evaluate once per fix
     roll_deg = pitch_deg = None
     if tilt is not None:
@@ -708,9 +804,12 @@ def _run_inner(method, ids, px, pts, camera, tilt) -> Fix:
                 seeds.append((C0, _R_world_from_camera(yaw0, tilt)))
             except _Failure:
                 pass   # the seed only helps; PnP can still succeed without it
-        C, R_wc, res = _solve_pnp(px, pts, camera, tilt, has_dist, seeds)
+        C, R_wc, res, alts = _solve_pnp(px, pts, camera, tilt, has_dist, seeds, bounds)
         yaw, roll, pitch = _angles_from_R(R_wc)
-        return _ok(C, math.degrees(yaw), res, ids, "pnp", math.degrees(roll), math.degrees(pitch))
+        fix = _ok(C, math.degrees(yaw), res, ids, "pnp", math.degrees(roll), math.degrees(pitch))
+        if alts:
+            fix = replace(fix, ambiguous=True, alternatives=tuple(_pose_dict(*a) for a in alts))
+        return fix
     q = _level(_normalised(px, camera, has_dist), tilt)
     if method == "paper":
         pair = list(_best_pair(q))
@@ -729,6 +828,13 @@ def _run_inner(method, ids, px, pts, camera, tilt) -> Fix:
         return _ok(C, math.degrees(yaw), res, [ids[k] for k in pair], "paper", roll_deg, pitch_deg)
     C, yaw, res = _solve_exact(q, pts, px, camera, tilt, has_dist)
     return _ok(C, math.degrees(yaw), res, ids, "exact", roll_deg, pitch_deg)
+
+
+def _pose_dict(C, R_wc, res) -> dict:
+    """A candidate pose as JSON-safe numbers (m, deg, px)."""
+    yaw, roll, pitch = _angles_from_R(R_wc)
+    return {"position_m": [float(c) for c in C], "yaw_deg": _wrap_deg(math.degrees(yaw)),
+            "roll_deg": math.degrees(roll), "pitch_deg": math.degrees(pitch), "residual_px": float(res)}
 
 
 def _ok(C, yaw_deg, res, ids, method, roll_deg, pitch_deg) -> Fix:
