@@ -292,8 +292,20 @@ def cmd_evaluate_id(args) -> int:
 
 def cmd_experiment(args) -> int:
     from .study.experiment import load_experiment, run_experiment, summary_markdown
+    from .study.real_photos import is_real_photos_config, load_real_photos, run_real_photos
 
-    exp = load_experiment(named_file(args.config, "experiments", "CONFIG"))
+    path = named_file(args.config, "experiments", "CONFIG")
+    if is_real_photos_config(path):
+        # Real photos are read, not rendered: one process, no cluster.
+        if args.scheduler:
+            raise VlpSimError("--scheduler: a real_photos experiment runs in this process only")
+        summary = run_real_photos(load_real_photos(path), out_dir(args.out))
+        t = summary["totals"]
+        print(f"{summary['name']}: {t['photos']} photos, {t['leds_found']} of {t['leds_present']} LEDs found, "
+              f"{t['ids_right']} IDs right, {t['ids_wrong']} wrong; {t['fixes_with_3_leds']} of "
+              f"{t['photos_with_3_leds']} photos with 3+ LEDs fixed -> {args.out}/summary.md")
+        return 0
+    exp = load_experiment(path)
     summary = run_experiment(exp, out_dir(args.out), args.workers, args.scheduler)
     print(summary_markdown(exp, summary).split("\n## ")[0])
     return 0

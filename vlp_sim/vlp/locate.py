@@ -328,7 +328,8 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
     if problem:
         return LocateResult(Fix.failed(problem), (), (), time.perf_counter() - t0, 0.0, 0.0, (), how,
                             row_time_s=cam.row_time_s)
-    dets = [d for d in detect_leds(image, rolling_axis=cam.rolling_axis) if d.confidence >= min_confidence]
+    found = detect_leds(image, rolling_axis=cam.rolling_axis)
+    dets = [d for d in found if d.confidence >= min_confidence]
     t1 = time.perf_counter()
     decoded, predicted = (), ()
     if how == FREQUENCY:
@@ -343,7 +344,10 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
     t3 = time.perf_counter()
     if not fix.ok:
         if not dets:
-            fix = replace(fix, reason="no LED detected in the image")
+            weak = len(found) - len(dets)
+            fix = replace(fix, reason="no LED detected in the image" + (
+                f" ({weak} candidate{'s' if weak > 1 else ''} below detection confidence {min_confidence:g})"
+                if weak else ""))
         elif not ident and how == FREQUENCY:
             fix = replace(fix, reason="no LED identified: " + _why_none(decoded))
     return LocateResult(fix, tuple(ident), tuple(dets), t1 - t0, t2 - t1, t3 - t2, tuple(notes), how,
