@@ -211,3 +211,5 @@ def test_locate_cli_frequency_model(paper_renderer, tmp_path, capsys):
     rc = main(["locate", str(p), "--scene", str(PAPER_SCENE), "--model", str(ROOT / "models" / "paper_rig.json")])
     out2 = json.loads(capsys.readouterr().out)
     assert rc == 0 and out2["id_method"] == "classifier" and set(out2) == set(out)
+    from test_real_photos_locate import LOCATE_KEYS
+    assert set(out) == LOCATE_KEYS

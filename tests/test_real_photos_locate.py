@@ -29,6 +29,10 @@ from conftest import ROOT
 REAL = Path(os.environ.get("VLP_SIM_REALDATA", Path(__file__).resolve().parents[1].parent / "shared" / "realdata"))
 LUX = REAL / "luxapose"
 NEW_DETECTOR = "period_std_rows" in getattr(LedObservation, "__dataclass_fields__", {})
+#: The keys of `vlp-sim locate`'s JSON, the same for a render (tests/test_decoder.py) and a photo.
+LOCATE_KEYS = {"status", "position_m", "yaw_deg", "roll_deg", "pitch_deg", "residual_px", "leds_used", "method",
+               "reason", "ambiguous", "alternatives", "leds_detected", "leds_identified", "id_method", "leds",
+               "time_s", "time_stages_s", "notes"}
 DETECTOR_PENDING = "needs the detector of issue 8 items 1-3 (test-rig bulbs, short 2 kHz discs): not on this branch"
 
 
@@ -125,7 +129,7 @@ def test_locate_real_photo(truth, name, capsys):
     for u, w in info.get("unstriped_px_approx", []):
         assert not any(d["led_id"] is not None and np.hypot(d["center_px"][0] - u, d["center_px"][1] - w) < 60
                        for d in out["leds"])
-    assert out["id_method"] == "frequency"
+    assert out["id_method"] == "frequency" and set(out) == LOCATE_KEYS
     _pending(name)
     assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
     assert out["method"] == "pnp" and out["roll_deg"] is not None and out["pitch_deg"] is not None

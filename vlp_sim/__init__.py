@@ -35,6 +35,7 @@ _LAZY = {
     "solve_pose": "vlp.solver", "Fix": "vlp.solver", "project_residual": "vlp.solver",
     "LedIdClassifier": "vlp.classifier",
     "locate": "vlp.locate", "locate_detailed": "vlp.locate",
+    "FrequencyDecoder": "vlp.decoder", "fit_row_time": "vlp.row_time", "load_camera_file": "sim.camera_file",
     "read_image": "io",
     "generate_dataset": "data.export", "validate_dataset": "data.validate", "load_dataset_config": "data.config",
     "load_experiment": "study.experiment", "run_experiment": "study.experiment",

@@ -160,7 +160,7 @@ def cmd_render(args) -> int:
 def cmd_locate(args) -> int:
     from .io import read_image
     from .sim.scene import load_scene
-    from .vlp.locate import FREQUENCY, locate_detailed
+    from .vlp.locate import FREQUENCY, check_image_size, locate_detailed
 
     scene = load_scene(named_file(args.scene, "scenes", "--scene"))
     if args.model == FREQUENCY:
@@ -170,11 +170,9 @@ def cmd_locate(args) -> int:
     if not 0.0 < args.tolerance < 0.5:
         raise VlpSimError(f"--tolerance must be in (0, 0.5), got {args.tolerance}")
     img = read_image(args.image)
+    check_image_size(img, scene.camera, args.image)
     gravity = tuple(parse_floats(args.gravity, [2], "--gravity ROLL_DEG,PITCH_DEG")) if args.gravity else None
-    try:
-        res = locate_detailed(img, scene, model, args.method, gravity, tolerance=args.tolerance)
-    except VlpSimError as exc:
-        raise VlpSimError(f"{args.image}: {exc}") from None
+    res = locate_detailed(img, scene, model, args.method, gravity, tolerance=args.tolerance)
     fix = res.fix
     print(json.dumps(res.to_dict(), sort_keys=True))
     if not fix.ok:
@@ -200,10 +198,7 @@ def cmd_calibrate_row_time(args) -> int:
         if cam is not None:
             from .vlp.locate import check_image_size
 
-            try:
-                check_image_size(img, cam, "photo")
-            except VlpSimError as exc:
-                raise VlpSimError(f"{path}: {exc}") from None
+            check_image_size(img, cam, path)
         p, used = calibration_periods(img, axis, meta={"photo": Path(path).name})
         periods += p
         axes[Path(path).name] = used
@@ -299,6 +294,8 @@ def cmd_experiment(args) -> int:
         # Real photos are read, not rendered: one process, no cluster.
         if args.scheduler:
             raise VlpSimError("--scheduler: a real_photos experiment runs in this process only")
+        if args.workers:
+            print("note: --workers is ignored: a real_photos experiment runs in this process", file=sys.stderr)
         summary = run_real_photos(load_real_photos(path), out_dir(args.out))
         t = summary["totals"]
         print(f"{summary['name']}: {t['photos']} photos, {t['leds_found']} of {t['leds_present']} LEDs found, "

@@ -162,7 +162,7 @@ def check_image_size(image: np.ndarray, camera, where: str = "image") -> None:
     H, W = image.shape[:2]
     if (W, H) == (camera.width, camera.height):
         return
-    msg = (f"{where} is {W} x {H} px but the scene's camera is {camera.width} x {camera.height} px "
+    msg = (f"{where} is {W} x {H} px but the camera is {camera.width} x {camera.height} px "
            "(width x height)")
     if (H, W) == (camera.width, camera.height):
         msg += (": the photo is turned a quarter turn from what the camera describes; set the scene's "
@@ -350,6 +350,12 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
                 if weak else ""))
         elif not ident and how == FREQUENCY:
             fix = replace(fix, reason="no LED identified: " + _why_none(decoded))
+        elif how == FREQUENCY:
+            left = [d for d in decoded if d.status in ("refused", "ambiguous")]
+            if left:
+                what = ", ".join(f"{d.frequency_hz:.0f} Hz ({100 * d.error_rel:+.1f} % from {d.nominal_hz:g})"
+                                 for d in left)
+                fix = replace(fix, reason=f"{len(ident)} LED(s) identified, not identified: {what}; {fix.reason}")
     return LocateResult(fix, tuple(ident), tuple(dets), t1 - t0, t2 - t1, t3 - t2, tuple(notes), how,
                         decoded, predicted, cam.row_time_s)
 

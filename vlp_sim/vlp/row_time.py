@@ -16,6 +16,11 @@ frequencies are known *as a set* (not which LED has which) calibrate it:
 3. **uncertainty**: ``sigma_L = 1 / sqrt(sum w_k)``, scaled by the Birge ratio
    ``sqrt(chi2 / (n - 1))`` when the LEDs scatter more than their stated period
    errors (drives running off nominal do), and ``sigma_T = sigma_L / L^2``.
+   Pooled photos show the same lamps again, and a lamp's drive offset repeats
+   with it: the standard error is at least the scatter of the per-frequency
+   means over the root of their number (``G`` distinct frequencies, G >= 2).
+   A common offset of all drives (every lamp 1 % fast) is not observable here
+   and biases the estimate by as much.
 
 It needs two or more matched LEDs; when another line rate matches as many
 LEDs (a harmonic alias such as ``L`` and ``2 L`` for ``{2, 4} kHz``), the fit
@@ -204,6 +209,14 @@ def fit_row_time(periods, frequencies, *, row_time_range_s=DEFAULT_ROW_TIME_RANG
                           "frequencies")
     b = birge(sols[0])
     se_L = se * max(1.0, b)
+    groups: dict = {}
+    for k, f in matched:
+        groups.setdefault(f, []).append(clean[k][0] * f)
+    if len(groups) >= 2:
+        means = [sum(g) / len(g) for g in groups.values()]
+        m = sum(means) / len(means)
+        sd = math.sqrt(sum((x - m) ** 2 for x in means) / (len(means) - 1))
+        se_L = max(se_L, sd / math.sqrt(len(means)))
     T, se_T = 1.0 / L, se_L / L ** 2
     leds = []
     for k, f in matched:
@@ -214,7 +227,8 @@ def fit_row_time(periods, frequencies, *, row_time_range_s=DEFAULT_ROW_TIME_RANG
             for k in unmatched]
     alts = [{"row_time_s": 1.0 / s[0], "matched": len(s[3]), "birge_ratio": birge(s)}
             for s in sols[1:] if len(s[3]) == n]
-    return RowTimeFit("ok", T, se_T, tuple(leds), tuple(miss), b, bool(alts), tuple(alts))
+    return RowTimeFit("ok", T, se_T, tuple(leds), tuple(miss), b, bool(alts), tuple(alts),
+                      extra={"frequencies_matched": len(groups)})
 
 
 def calibration_periods(image, rolling_axis: str = "auto", min_confidence: float = 0.3, meta: dict | None = None):

@@ -23,6 +23,10 @@ Frames follow docs/design.md section 3 and :mod:`vlp_sim.sim.camera`: for a leve
 upward-looking camera with yaw ``phi`` and an LED at ``L`` seen at the
 normalised image point ``q``, ``L_xy - C_xy = (L_z - C_z) R(phi) q``.
 
+Over 600 lines on purpose: the three solvers share the input parsing, the
+residual and the :class:`Fix` contract, and splitting them would put private
+helpers across modules.
+
 A solver never returns NaN and never raises on bad data: a fix that cannot be
 computed comes back with ``status == "failed"`` and a one-line ``reason``. The
 only exception is an unknown ``method`` string, which is a programming error
