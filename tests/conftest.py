@@ -1,7 +1,9 @@
-"""Shared fixtures: the paper's rig, small cameras for fast renders, a cached renderer."""
+"""Shared fixtures: the paper's rig, a cached renderer, the smoke dataset (rendered once per session).
+
+Helpers that are not fixtures live in ``tests/helpers.py``.
+"""
 from __future__ import annotations
 
-import dataclasses
 import shutil
 from pathlib import Path
 
@@ -9,10 +11,7 @@ import numpy as np
 import pytest
 
 import vlp_sim as v
-from vlp_sim.sim.led import LedProfile
-
-ROOT = Path(__file__).resolve().parents[1]
-PAPER_SCENE = ROOT / "scenes" / "paper_rig.toml"
+from helpers import PAPER_SCENE, ROOT, SMOKE
 
 
 @pytest.fixture(scope="session")
@@ -25,17 +24,25 @@ def paper_renderer(paper_scene) -> v.FrameRenderer:
     return v.FrameRenderer(paper_scene)
 
 
-def small_camera(scene: v.Scene, width: int = 160, height: int = 120, fx: float = 300.0) -> v.Camera:
-    """A small sensor (fast to render) with the same timing as the scene's camera."""
-    return scene.camera.replace(width=width, height=height, fx=fx, fy=fx,
-                                cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
+@pytest.fixture(scope="session")
+def smoke_dataset(tmp_path_factory) -> Path:
+    """``experiments/smoke_dataset.toml`` rendered once (8 frames of 640 x 480); treat it as read-only.
+
+    Tests that write into a dataset (a feature cache, damage) use :func:`smoke_copy`.
+    """
+    from vlp_sim.data.export import generate_dataset
+
+    out = tmp_path_factory.mktemp("smoke") / "ds"
+    generate_dataset(SMOKE, out)
+    return out
 
 
-def with_profiles(scene: v.Scene, profiles: dict) -> v.Scene:
-    """The scene with LED-ID -> (frequency_hz, duty) drives swapped in."""
-    leds = tuple(dataclasses.replace(led, profile=LedProfile(led.id, *profiles[led.id])) if led.id in profiles
-                 else led for led in scene.leds)
-    return scene.replace(leds=leds)
+@pytest.fixture
+def smoke_copy(smoke_dataset, tmp_path) -> Path:
+    """A writable copy of the smoke dataset."""
+    d = tmp_path / "smoke"
+    shutil.copytree(smoke_dataset, d)
+    return d
 
 
 @pytest.fixture

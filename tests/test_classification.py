@@ -22,9 +22,7 @@ from vlp_sim.cli import main
 from vlp_sim.errors import VlpSimError
 from vlp_sim.vlp.detection import LedObservation, detect_leds
 
-from conftest import ROOT
-
-SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
+from helpers import ROOT
 ROW_TIME_S = 20e-6
 # The 12-ID codebook's grid (led_profiles/codebook_12.toml): 3 frequencies x 4 duties.
 FREQS = np.repeat([2000.0, 3000.0, 4000.0], 4)
@@ -270,11 +268,12 @@ def test_evaluate_writes_sane_report(fitted, synth, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory) -> Path:
-    from vlp_sim.data.export import generate_dataset
+def smoke(smoke_dataset, tmp_path_factory) -> Path:
+    """A copy of the session's smoke dataset (feature extraction writes its cache into it)."""
+    import shutil
 
     out = tmp_path_factory.mktemp("smoke_id") / "ds"
-    generate_dataset(SMOKE, out)
+    shutil.copytree(smoke_dataset, out)
     return out
 
 

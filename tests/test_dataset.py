@@ -5,7 +5,6 @@ import csv
 import json
 import os
 import random
-import shutil
 import signal
 import socket
 import subprocess
@@ -22,23 +21,9 @@ from vlp_sim.data.executor import loopback_cluster
 from vlp_sim.data.export import generate_dataset
 from vlp_sim.data.validate import validate_dataset
 
-from conftest import ROOT
+from helpers import ROOT, SMOKE, tree_bytes
 
-SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 VLP = [sys.executable, "-m", "vlp_sim"]
-
-
-def tree_bytes(d: Path) -> dict:
-    """Every file of a dataset except the timing record, as bytes."""
-    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
-            if p.is_file() and p.name != "timing.json"}
-
-
-@pytest.fixture(scope="module")
-def smoke_dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("smoke") / "ds"
-    generate_dataset(SMOKE, out)
-    return out
 
 
 def test_smoke_dataset_is_complete_and_self_describing(smoke_dataset):
@@ -72,9 +57,8 @@ def test_two_workers_give_identical_files(smoke_dataset, tmp_path):
     assert t["workers"] == 2 and t["frames_rendered"] == 8
 
 
-def test_validate_catches_deleted_altered_and_extra_files(smoke_dataset, tmp_path):
-    d = tmp_path / "copy"
-    shutil.copytree(smoke_dataset, d)
+def test_validate_catches_deleted_altered_and_extra_files(smoke_dataset, smoke_copy):
+    d = smoke_copy
     (d / "frames/000003.png").unlink()
     data = bytearray((d / "frames/000005.png").read_bytes())
     data[len(data) // 2] ^= 0x01
@@ -141,9 +125,8 @@ def test_killed_run_resumes_to_identical_dataset(tmp_path):
     assert timing["frames_resumed"] >= 0 and timing["frames_rendered"] <= 8
 
 
-def test_resume_refuses_other_config(smoke_dataset, tmp_path, capsys):
-    d = tmp_path / "copy"
-    shutil.copytree(smoke_dataset, d)
+def test_resume_refuses_other_config(smoke_dataset, smoke_copy, tmp_path, capsys):
+    d = smoke_copy
     cfg = _config_variant(tmp_path, **{"seed = 7": "seed = 8"})
     assert main(["dataset", str(cfg), "--out", str(d)]) == 2
     assert "another config" in capsys.readouterr().err

@@ -12,7 +12,7 @@ import pytest
 import vlp_sim as v
 from vlp_sim.cli import main
 
-from conftest import PAPER_SCENE, ROOT
+from helpers import PAPER_SCENE, ROOT
 
 MODEL = ROOT / "models" / "paper_rig.json"
 

@@ -10,7 +10,7 @@ import pytest
 import vlp_sim as v
 from vlp_sim.sim.render import Renderer, composite, render_reference
 
-from conftest import small_camera, with_profiles
+from helpers import small_camera, with_profiles
 
 # Poses covering every yaw quadrant, the paper's heights and one tilted camera.
 POSES = [

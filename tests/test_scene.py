@@ -93,7 +93,7 @@ def test_missing_codebook_names_key(scene_copy, capsys):
     ("nan,0,0,0", "finite"),
 ])
 def test_bad_pose_on_command_line(tmp_path, capsys, pose, msg):
-    from conftest import PAPER_SCENE
+    from helpers import PAPER_SCENE
     out = tmp_path / "out"
     rc = main(["render", "--scene", str(PAPER_SCENE), "--pose", pose, "--out", str(out)])
     err = capsys.readouterr().err
@@ -103,7 +103,7 @@ def test_bad_pose_on_command_line(tmp_path, capsys, pose, msg):
 
 def test_negative_coordinates_and_relative_out(tmp_path, monkeypatch, capsys):
     """`--pose -0.3,0.1,0,90` (a value that starts with '-') and a relative --out work."""
-    from conftest import PAPER_SCENE
+    from helpers import PAPER_SCENE
     import json
     monkeypatch.chdir(tmp_path)
     rc = main(["render", "--scene", str(PAPER_SCENE), "--pose", "-0.3,0.1,0,90", "--tilt", "-2,1.5",

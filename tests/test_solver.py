@@ -36,7 +36,7 @@ TOL_DEG = 1e-6
 def rig(paper_scene):
     return paper_scene.camera, paper_scene.led_map()
 
-# ``rng`` (a seeded Generator) comes from conftest.py.
+# ``rng`` (a seeded Generator) is a fixture of conftest.py.
 
 
 def angle_err(a_deg, b_deg):

@@ -2,7 +2,7 @@
 
 The package is layered, each layer importing only the ones below it:
 
-- base: :mod:`~vlp_sim.errors`, :mod:`~vlp_sim.config`, :mod:`~vlp_sim.io`,
+- base: :mod:`~vlp_sim.version`, :mod:`~vlp_sim.errors`, :mod:`~vlp_sim.config`, :mod:`~vlp_sim.io`,
   :mod:`~vlp_sim.resources`, :mod:`~vlp_sim.seeds`, :mod:`~vlp_sim.backend`;
 - :mod:`vlp_sim.sim`: camera, LED drives, sensor, scene, Mitsuba scene,
   rendering, labelled frames;
@@ -16,17 +16,11 @@ The package is layered, each layer importing only the ones below it:
 The names below are the public API. Heavier modules (Mitsuba, scikit-learn) load
 on first use.
 """
-from importlib.metadata import PackageNotFoundError, version as _version
-
-try:
-    __version__ = _version("vlp_sim")
-except PackageNotFoundError:  # pragma: no cover - running from a tree that was never installed
-    __version__ = "0+unknown"
-
-from .errors import ConfigError, VlpSimError  # noqa: E402
-from .sim.camera import Camera, Pose  # noqa: E402
-from .sim.led import Codebook, LedProfile, load_codebook  # noqa: E402
-from .sim.scene import Scene, load_scene  # noqa: E402
+from .errors import ConfigError, VlpSimError
+from .sim.camera import Camera, Pose
+from .sim.led import Codebook, LedProfile, load_codebook
+from .sim.scene import Scene, load_scene
+from .version import __version__
 
 _LAZY = {
     "Frame": "sim.frame", "FrameRenderer": "sim.frame", "render_frame": "sim.frame",

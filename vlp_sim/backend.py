@@ -112,7 +112,7 @@ def active_variant() -> str | None:
 
 def versions() -> dict:
     """Versions of vlp_sim, mitsuba and drjit."""
-    from . import __version__
+    from .version import __version__
     out = {"vlp_sim": __version__}
     try:
         import mitsuba

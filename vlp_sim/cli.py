@@ -48,16 +48,6 @@ def _glue_signed_values(argv: list[str]) -> list[str]:
 
 # -- argument helpers -----------------------------------------------------------
 
-def existing_file(text: str, what: str) -> Path:
-    """A path given on the command line that must name an existing file."""
-    p = Path(text)
-    if not p.exists():
-        raise VlpSimError(f"{what}: file not found: {text}")
-    if not p.is_file():
-        raise VlpSimError(f"{what}: not a file: {text}")
-    return p
-
-
 def named_file(text: str, kind: str, what: str) -> Path:
     """A shipped file by name (``paper_rig``) or a path (:func:`vlp_sim.resources.resolve`)."""
     from .resources import resolve
@@ -257,7 +247,7 @@ def _sub(sub, name: str, help: str, example: str, func) -> argparse.ArgumentPars
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``vlp-sim`` argument parser with every subcommand."""
-    from . import __version__
+    from .version import __version__
 
     ap = argparse.ArgumentParser(prog="vlp-sim", description="Rolling-shutter VLP simulator and dataset generator",
                                  epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -199,19 +199,6 @@ class Section:
             raise self.error(name, f"expected [low, high] with low <= high, got [{lo}, {hi}]")
         return lo, hi
 
-    def path_value(self, name: str, default: Any = _MISSING, *, must_exist: bool = True) -> Path | None:
-        """A file path, resolved relative to the config file's folder."""
-        v = self.string(name, default)
-        if v is None:
-            return None
-        p = Path(v)
-        if not p.is_absolute():
-            p = (self.path.parent / p).resolve()
-        if must_exist and not p.exists():
-            raise self.error(name, f"file not found: {p}")
-        return p
-
-
     def resource(self, name: str, kind: str, default: Any = _MISSING) -> Path | None:
         """A shipped file given by name, or a user file given by path (relative to this file's folder).
 

@@ -224,7 +224,7 @@ class LedIdClassifier:
         self.n_features_in_ = X.shape[1]
         from sklearn import __version__ as skv
 
-        from .. import __version__ as vv
+        from ..version import __version__ as vv
         pred = self.predict(X)
         unmeasured = float(np.mean(X[:, self.feature_names_.index("period_measured")] < 0.5)) \
             if "period_measured" in self.feature_names_ else None
