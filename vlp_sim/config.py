@@ -38,6 +38,13 @@ def load_toml(path: str | Path) -> dict:
 
 _MISSING = object()
 
+#: Callbacks told of every key a typed getter of :class:`Section` reads, as
+#: ``fn(section, name, getter, default, doc, units, spec, caller_frame)``. Empty
+#: except while :mod:`vlp_sim.doc_keys` builds ``docs/config_reference.md``: the
+#: reference of every config key comes from the getters themselves, so it cannot
+#: drift from them. ``doc`` and ``units`` are the getters' optional keywords.
+KEY_LISTENERS: list = []
+
 
 class Section:
     """A typed, path-aware view of one table of a TOML document.
@@ -76,14 +83,23 @@ class Section:
     def has(self, name: str) -> bool:
         return name in self.data
 
-    def raw(self, name: str, default: Any = None) -> Any:
+    def raw(self, name: str, default: Any = None, *, doc: str | None = None, units: str | None = None) -> Any:
         """The value of ``name`` as parsed, unchecked (the caller validates it), or ``default``."""
+        self._declare(name, "raw", default, doc, units)
         self._seen.add(name)
         return self.data.get(name, default)
 
     def mark_read(self, *names: str) -> None:
         """Declare keys that another parser validates, so :meth:`finish` does not reject them."""
         self._seen.update(names)
+
+    def _declare(self, name: str, getter: str, default: Any, doc: str | None, units: str | None, **spec) -> None:
+        """Tell :data:`KEY_LISTENERS` of a key read (not when one getter is built on another)."""
+        if KEY_LISTENERS:
+            caller = sys._getframe(2)
+            if caller.f_code.co_filename != __file__:
+                for fn in KEY_LISTENERS:
+                    fn(self, name, getter, default, doc, units, spec, caller)
 
     def _raw(self, name: str, default: Any) -> Any:
         self._seen.add(name)
@@ -116,11 +132,13 @@ class Section:
             raise self.error(k, f"unknown key{hint}; known keys here: {known}")
 
     # -- typed getters ----------------------------------------------------------
-    def section(self, name: str, optional: bool = False) -> "Section":
+    def section(self, name: str, optional: bool = False, *, doc: str | None = None) -> "Section":
+        self._declare(name, "section", {} if optional else _MISSING, doc, None)
         raw = self._raw(name, {} if optional else _MISSING)
         return Section(raw, self.path, self.key(name))
 
-    def sections(self, name: str, optional: bool = False) -> list["Section"]:
+    def sections(self, name: str, optional: bool = False, *, doc: str | None = None) -> list["Section"]:
+        self._declare(name, "sections", [] if optional else _MISSING, doc, None)
         raw = self._raw(name, [] if optional else _MISSING)
         if not isinstance(raw, list):
             raise self.error(name, f"expected an array of tables ([[{name}]]), got {_tname(raw)}")
@@ -128,7 +146,9 @@ class Section:
 
     def number(self, name: str, default: Any = _MISSING, *, min: float | None = None,
                max: float | None = None, min_exclusive: bool = False,
-               max_exclusive: bool = False) -> float:
+               max_exclusive: bool = False, doc: str | None = None, units: str | None = None) -> float:
+        self._declare(name, "number", default, doc, units, min=min, max=max, min_exclusive=min_exclusive,
+                      max_exclusive=max_exclusive)
         v = self._raw(name, default)
         if v is None:
             return v
@@ -141,27 +161,31 @@ class Section:
         return v
 
     def integer(self, name: str, default: Any = _MISSING, *, min: int | None = None,
-                max: int | None = None) -> int:
+                max: int | None = None, doc: str | None = None, units: str | None = None) -> int:
+        self._declare(name, "integer", default, doc, units, min=min, max=max)
         v = self._raw(name, default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error(name, f"expected an integer, got {_tname(v)} {v!r}")
         _check_range(self, name, v, min, max, False, False)
         return int(v)
 
-    def boolean(self, name: str, default: Any = _MISSING) -> bool:
+    def boolean(self, name: str, default: Any = _MISSING, *, doc: str | None = None) -> bool:
+        self._declare(name, "boolean", default, doc, None)
         v = self._raw(name, default)
         if not isinstance(v, bool):
             raise self.error(name, f"expected true or false, got {_tname(v)} {v!r}")
         return v
 
-    def string(self, name: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None) -> str:
+    def string(self, name: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None,
+               doc: str | None = None, units: str | None = None) -> str:
+        choices = None if choices is None else list(choices)
+        self._declare(name, "string", default, doc, units, choices=choices)
         v = self._raw(name, default)
         if v is None:
             return v
         if not isinstance(v, str):
             raise self.error(name, f"expected a string, got {_tname(v)} {v!r}")
         if choices is not None:
-            choices = list(choices)
             if v not in choices:
                 close = difflib.get_close_matches(v, choices, n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
@@ -169,7 +193,9 @@ class Section:
         return v
 
     def vector(self, name: str, length: int | None = None, default: Any = _MISSING, *,
-               min: float | None = None, max: float | None = None) -> list[float]:
+               min: float | None = None, max: float | None = None, doc: str | None = None,
+               units: str | None = None) -> list[float]:
+        self._declare(name, "vector", default, doc, units, length=length, min=min, max=max)
         v = self._raw(name, default)
         if v is None:
             return v
@@ -185,8 +211,9 @@ class Section:
         return out
 
     def range(self, name: str, default: Any = _MISSING, *, min: float | None = None,
-              max: float | None = None) -> tuple[float, float]:
+              max: float | None = None, doc: str | None = None, units: str | None = None) -> tuple[float, float]:
         """A closed interval ``[lo, hi]`` given as a 2-array (or one number for lo = hi)."""
+        self._declare(name, "range", default, doc, units, min=min, max=max)
         v = self._raw(name, default)
         if isinstance(v, tuple):
             v = list(v)
@@ -199,13 +226,14 @@ class Section:
             raise self.error(name, f"expected [low, high] with low <= high, got [{lo}, {hi}]")
         return lo, hi
 
-    def resource(self, name: str, kind: str, default: Any = _MISSING) -> Path | None:
+    def resource(self, name: str, kind: str, default: Any = _MISSING, *, doc: str | None = None) -> Path | None:
         """A shipped file given by name, or a user file given by path (relative to this file's folder).
 
         ``kind`` is one of :data:`vlp_sim.resources.KINDS`; see :func:`vlp_sim.resources.resolve`.
         """
         from .resources import resolve
 
+        self._declare(name, "resource", default, doc, None, kind=kind)
         text = self.string(name, default)
         if text is None:
             return None

@@ -99,7 +99,7 @@ def load_experiment(path: str | Path) -> Experiment:
     base = load_dataset_config(path, kind="experiment",
                                other_sections=("scenarios", "solvers", "model", "budget", "sweep"))
     root = Section(load_toml(path), path)
-    solvers = root.data.get("solvers", ["paper", "exact"])
+    solvers = root.raw("solvers", ["paper", "exact"])
     if not isinstance(solvers, list) or not solvers or not all(isinstance(s, str) for s in solvers):
         raise root.error("solvers", f"expected a list of solver names from {', '.join(SOLVERS)}")
     for s in solvers:
@@ -108,15 +108,8 @@ def load_experiment(path: str | Path) -> Experiment:
             close = difflib.get_close_matches(s, SOLVERS, n=1)
             raise root.error("solvers", f"unknown solver {s!r}" + (f" (did you mean '{close[0]}'?)" if close else
                                                                  f"; known: {', '.join(SOLVERS)}"))
-    model = root.string("model", "") or None
-    if model:
-        p = Path(model)
-        p = p if p.is_absolute() else (path.parent / p).resolve()
-        if not p.is_file():
-            raise root.error("model", f"file not found: {p}")
-        model = str(p)
-    else:
-        model = str(default_model_path(base.scene))
+    model = root.resource("model", "models", None)
+    model = str(model if model is not None else default_model_path(base.scene))
     budget = root.boolean("budget", True)
     scen_secs = root.sections("scenarios", optional=True)
     scenarios = []
@@ -135,9 +128,9 @@ def load_experiment(path: str | Path) -> Experiment:
         scene = base.scene.replace(sensor=sensor)
         ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
         scenarios.append(ScenarioRun(name, ds, tuple(solvers), model, desc))
-    sweep = root.data.get("sweep")
-    if sweep is not None:
-        sweep = load_sweep(Section(sweep, path, "sweep"), base)
+    sweep = None
+    if root.has("sweep"):
+        sweep = load_sweep(root.section("sweep", optional=True), base)
         scenarios = [dataclasses.replace(s, dataset=sweep_dataset(s.dataset, sweep)) for s in scenarios]
     return Experiment(base.name, path, tuple(scenarios), budget, sweep, root.string("description", ""))
 

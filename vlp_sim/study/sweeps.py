@@ -17,16 +17,17 @@ from ..data.config import DatasetConfig
 
 __all__ = ["load_sweep", "sweep_poses", "sweep_dataset"]
 
-def load_sweep(sec: Section, base: DatasetConfig) -> dict:
+def load_sweep(sec: Section, dataset: DatasetConfig) -> dict:
+    """Read an experiment's ``[sweep]`` table; ``dataset`` (the experiment's own plan) gives the room and LEDs."""
     sw = {
         "heights_m": sec.vector("heights_m", None, [0.0, 0.3, 0.6, 0.9, 1.2], min=0.0),
         "yaw_step_deg": sec.number("yaw_step_deg", 15.0, min=0.1, max=360.0),
         "tilts_deg": sec.vector("tilts_deg", None, [0.0, 1.0, 2.0, 3.0], min=0.0, max=30.0),
         "per_value": sec.integer("per_value", 8, min=1, max=10000),
         "base_height_m": sec.number("base_height_m", 0.15, min=0.0),
-        "xy_m": sec.number("xy_m", 0.2, min=0.0, max=min(base.scene.room.half_x, base.scene.room.half_y)),
+        "xy_m": sec.number("xy_m", 0.2, min=0.0, max=min(dataset.scene.room.half_x, dataset.scene.room.half_y)),
     }
-    lowest = min(led.position_m[2] for led in base.scene.leds)
+    lowest = min(led.position_m[2] for led in dataset.scene.leds)
     if max(sw["heights_m"] + [sw["base_height_m"]]) >= lowest:
         raise sec.error("heights_m", f"heights must stay below the lowest LED ({lowest:g} m)")
     sec.finish()
