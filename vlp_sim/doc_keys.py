@@ -172,6 +172,8 @@ DESCRIPTIONS = {
     ("load_dataset_config", "exposure_s"): ("exposure drawn per frame from [low, high]", "s",
                                             "the camera's exposure_s"),
     ("load_dataset_config", "perturb"): ("as-built errors drawn per pose", None),
+    ("load_dataset_config", "card"): ("what the dataset card says of the data: licence, creator, date, split",
+                                      None),
     ("load_dataset_config", "run"): ("where the work runs (the command line's --workers / --scheduler win)", None),
     ("load_dataset_config", "scheduler"): ("Dask scheduler address tcp://HOST:PORT (empty: local)", None),
     ("load_dataset_config", "workers"): ("local worker processes", ""),

@@ -120,4 +120,19 @@ def resolve(kind: str, text: str, relative_to: str | Path | None = None) -> Path
     return p
 
 
-__all__ = ["KINDS", "data_dir", "names", "is_name", "shipped", "resolve"]
+def schema(name: str) -> dict:
+    """The JSON Schema ``vlp_sim/schemas/<name>.schema.json`` (``frame``, ``card`` or ``model``) as a dict.
+
+    The schemas describe the files vlp_sim writes: frame labels, dataset cards and
+    LED-ID model files; they ship with the package.
+    """
+    import json
+
+    p = _PACKAGE / "schemas" / f"{name}.schema.json"
+    if not p.is_file():
+        known = sorted(q.name.split(".")[0] for q in (_PACKAGE / "schemas").glob("*.schema.json"))
+        raise VlpSimError(f"no schema named {name!r} (known: {', '.join(known) or 'none'})")
+    return json.loads(p.read_text())
+
+
+__all__ = ["KINDS", "data_dir", "names", "is_name", "shipped", "resolve", "schema"]

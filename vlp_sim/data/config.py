@@ -21,7 +21,8 @@ from ..sim.led import Codebook, check_resolvable, load_codebook
 from ..sim.scene import Scene, load_scene, parse_camera, parse_render
 from ..sim.sensor import load_sensor
 
-__all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation"]
+__all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation",
+           "parse_card"]
 
 @dataclass(frozen=True)
 class PoseSampling:
@@ -72,6 +73,7 @@ class DatasetConfig:
     scheduler: str | None
     workers: int
     raw: dict
+    card: dict = dataclasses.field(default_factory=dict)  # [card]: licence, creator, date, split (not in digest)
 
     @property
     def n_poses(self) -> int:
@@ -126,6 +128,34 @@ def parse_perturbation(sec: Section, base: Perturbation | None = None) -> Pertur
     return p
 
 
+def parse_card(sec: Section) -> dict:
+    """Read a ``[card]`` table: what the dataset card says of the data (not what is rendered).
+
+    Keys: ``licence`` (SPDX identifier, default ``CC-BY-4.0``), ``creator`` (who made
+    the dataset; default unset), ``date`` (``YYYY-MM-DD``; default unset: the card
+    then takes ``SOURCE_DATE_EPOCH`` or stays undated, so the same seed gives the same
+    bytes), ``split`` (what the dataset is for, e.g. ``train``; default ``all``).
+    """
+    import datetime
+    import re
+
+    licence = sec.string("licence", "CC-BY-4.0", doc="licence of the data (SPDX identifier)")
+    if not re.fullmatch(r"[A-Za-z0-9.+-]+", licence):
+        raise sec.error("licence", f"expected an SPDX licence identifier (e.g. CC-BY-4.0, MIT), got {licence!r}")
+    creator = sec.string("creator", None, doc="who made the dataset (person or organisation)")
+    date = sec.string("date", None, doc="creation date YYYY-MM-DD (else SOURCE_DATE_EPOCH, else undated)")
+    if date is not None:
+        try:
+            datetime.date.fromisoformat(date)
+        except ValueError:
+            raise sec.error("date", f"expected a date YYYY-MM-DD, got {date!r}") from None
+    split = sec.string("split", "all", doc="what the dataset is for (train, test, all, ...)")
+    if not split.replace("_", "").replace("-", "").isalnum():
+        raise sec.error("split", f"expected letters, digits, - and _, got {split!r}")
+    sec.finish()
+    return {"licence": licence, "creator": creator, "date": date, "split": split}
+
+
 def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections: tuple = ()) -> DatasetConfig:
     """Load and validate a dataset (or experiment) config.
 
@@ -142,7 +172,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     data = load_toml(path)
     root = Section(data, path)
     root.allow(["schema", "kind", "name", "description", "scene", "seed", "frames", "frames_per_pose", "shard_size",
-                "write_exr", "camera", "sensor", "render", "leds", "pose", "frame", "perturb", "run",
+                "write_exr", "camera", "sensor", "render", "leds", "pose", "frame", "perturb", "run", "card",
                 *other_sections])
     root.integer("schema", 1, min=1, max=1)
     k = root.string("kind", kind, choices=["dataset", "experiment"])
@@ -261,6 +291,8 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
 
     perturb = parse_perturbation(root.section("perturb", optional=True))
 
+    card = parse_card(root.section("card", optional=True))
+
     run = root.section("run", optional=True)
     scheduler = run.string("scheduler", "") or None
     workers = run.integer("workers", 1, min=1, max=256)
@@ -269,4 +301,4 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     root.mark_read(*other_sections)
     root.finish()
     return DatasetConfig(name, path, scene, seed, frames, fpp, shard, write_exr, poses, exposure, codebook, assign,
-                         perturb, scheduler, workers, data)
+                         perturb, scheduler, workers, data, card)
