@@ -142,6 +142,45 @@ def test_binary_model_and_empty_input():
         assert clf.predict_one(obs[0].features("extended")) == int(y[0])
 
 
+def test_is_a_scikit_learn_classifier(synth):
+    """clone, cross_val_score and GridSearchCV take it like any estimator (fit(X, y) on a feature matrix)."""
+    from sklearn.base import clone, is_classifier
+    from sklearn.model_selection import GridSearchCV, cross_val_score
+
+    obs, y = synth
+    X = np.stack([o.features("extended") for o in obs[:600]])
+    est = LedIdClassifier(model="svm", C=0.5)
+    assert is_classifier(est)
+    c = clone(est)
+    assert c is not est and c.get_params() == est.get_params() and not hasattr(c, "coef_")
+    assert "C=0.5" in repr(est) and "svm" in repr(est)
+    scores = cross_val_score(LedIdClassifier(), X, y[:600], cv=3)
+    assert scores.shape == (3,) and scores.min() == 1.0  # the 12-ID grid is separable (see above)
+    # The paper's features at spread-out depths are not: the grid search (over feature kinds, so on
+    # the observations themselves) must prefer the extended ones.
+    gs = GridSearchCV(LedIdClassifier(), {"features": ["paper", "extended"], "model": ["lda", "svm"]}, cv=3)
+    gs.fit(list(obs[:600]), y[:600])
+    assert gs.best_params_["features"] == "extended" and gs.best_score_ == 1.0
+    paper_scores = gs.cv_results_["mean_test_score"][np.asarray(gs.cv_results_["param_features"]) == "paper"]
+    assert paper_scores.max() < 0.95
+    with pytest.raises(ValueError, match="Invalid parameter"):
+        est.set_params(kernel="rbf")
+
+
+def test_report_metrics_are_scikit_learns():
+    from vlp_sim.study.led_id import confusion, per_id_scores
+
+    y = np.array([1, 1, 2, 2, 2, 3])
+    p = np.array([1, 2, 2, 2, 1, 1])
+    assert confusion(y, p, [1, 2, 3, 4]).tolist() == [[1, 1, 0, 0], [1, 2, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0]]
+    s = per_id_scores(y, p, [1, 2, 3, 4])
+    assert s["1"] == {"support": 2, "predicted": 3, "precision": 1 / 3, "recall": 0.5}
+    assert s["2"] == {"support": 3, "predicted": 3, "precision": 2 / 3, "recall": 2 / 3}
+    assert s["3"] == {"support": 1, "predicted": 0, "precision": None, "recall": 0.0}
+    assert s["4"] == {"support": 0, "predicted": 0, "precision": None, "recall": None}
+    assert confusion(np.zeros(0, int), np.zeros(0, int), [1, 2]).tolist() == [[0, 0], [0, 0]]
+
+
 def test_bad_inputs_are_reported():
     with pytest.raises(VlpSimError, match="model must be"):
         LedIdClassifier(model="rbf").fit(np.zeros((4, 7)), [1, 1, 2, 2])
@@ -309,14 +348,27 @@ def test_cli_train_and_evaluate_on_smoke(smoke, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "accuracy" in err
     s = json.loads((out / "metrics.json").read_text())
-    assert 0.0 <= s["accuracy"] <= 1.0 and s["counts"]["detected"] == 16
-    assert s["accuracy"] >= 0.9  # evaluated on its own training frames
+    # On its own training frames (that is all this says): every one of the 16 LEDs right.
+    assert s["accuracy"] == 1.0 and s["counts"]["detected"] == 16 and s["errors"] == 0
     assert (out / "confusion.png").exists() and (out / "predictions.csv").exists()
+    assert "precision" in (out / "classification_report.txt").read_text()
 
-    # On a real frame: detect, then identify.
+    # Held out: the shipped 12-ID model, trained on other data, on these frames. Measured:
+    # 14 of 16 right (two IDs of this set fall between the model's training heights).
+    assert main(["evaluate-id", "codebook_12", str(smoke), "--out", str(tmp_path / "ev12")]) == 0
+    s12 = json.loads((tmp_path / "ev12" / "metrics.json").read_text())
+    assert s12["counts"]["detected"] == 16 and s12["accuracy"] >= 0.8
+    assert sum(map(sum, s12["confusion"]["rows_true_cols_predicted"])) == 16
+    assert sum(v["support"] for v in s12["per_id"].values()) == 16
+
+    # On a real frame: detect, then identify: the two LEDs the labels say are there.
     img = cv2.imread(str(smoke / "frames" / "000000.png"), cv2.IMREAD_UNCHANGED)
-    ids = clf.predict_observations(detect_leds(img))
-    assert len(ids) == 2 and all(i in clf.classes_ for i in ids)
+    dets = detect_leds(img)
+    labels = json.loads((smoke / "frames" / "000000.json").read_text())
+    want = [min((led for led in labels["leds"] if led["visible"]),
+                key=lambda led: np.hypot(led["pixel"][0] - d.center_px[0], led["pixel"][1] - d.center_px[1]))["id"]
+            for d in dets]
+    assert len(dets) == 2 and clf.predict_observations(dets) == want
 
     # SVM with a held-out split by pose.
     assert main(["train", str(smoke), "--model", "svm", "--test-fraction", "0.5",

@@ -19,6 +19,7 @@ from vlp_sim.errors import ConfigError
 from vlp_sim.data.config import load_dataset_config
 from vlp_sim.data.executor import loopback_cluster
 from vlp_sim.data.export import generate_dataset
+from vlp_sim.data.shards import shard_complete
 from vlp_sim.data.validate import validate_dataset
 
 from helpers import ROOT, SMOKE, tree_bytes
@@ -117,12 +118,17 @@ def test_killed_run_resumes_to_identical_dataset(tmp_path):
         run_and_kill(lambda: (out / "config.json").exists(), extra_delay_s=rng.uniform(0.5, 3.0))
     # A killed writer's temporary, as SIGKILL mid-write leaves it: resume clears it.
     (out / "frames" / ".000002.png.k1ll3d.part").write_bytes(b"partial")
+    # What the resume must redo: every shard not intact now (shard 0 at least, whose frame was damaged).
+    digest = load_dataset_config(cfg).digest()
+    redo = [s for s in range(4) if not shard_complete(out, s, digest)]
+    assert 0 in redo
     rc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert tree_bytes(out) == tree_bytes(ref)
     assert validate_dataset(out) == []
     timing = json.loads((out / "timing.json").read_text())
-    assert timing["frames_resumed"] >= 0 and timing["frames_rendered"] <= 8
+    assert timing["frames_rendered"] == 2 * len(redo) and timing["shards_run"] == len(redo)
+    assert timing["frames_resumed"] == 8 - 2 * len(redo)
 
 
 def test_resume_refuses_other_config(smoke_dataset, smoke_copy, tmp_path, capsys):

@@ -116,6 +116,21 @@ def test_tampered_model_refused(tmp_path, capsys, frames):
     assert rc == 2 and "Traceback" not in capsys.readouterr().err
 
 
+def test_error_budget_is_the_committed_one():
+    """The paper experiment's error budget (exact projections, no rendering: ~0.5 s) reproduces
+    results/paper_double_led/summary.json, where camera tilt dominates (README: 1.41 cm mean alone)."""
+    from vlp_sim.study.experiment import error_budget, load_experiment
+
+    committed = json.loads((ROOT / "results" / "paper_double_led" / "summary.json").read_text())["error_budget"]
+    budget = error_budget(load_experiment(ROOT / "experiments" / "paper_double_led.toml"))
+    b, c = budget["as_built"], committed["as_built"]
+    assert b["dominant_term"] == c["dominant_term"] == "tilt_deg"
+    for term, t in c["terms"].items():
+        for stat in ("mean", "p90", "max"):
+            assert b["terms"][term]["error_3d_m"][stat] == pytest.approx(t["error_3d_m"][stat], rel=1e-6), (term, stat)
+    assert b["terms"]["tilt_deg"]["error_3d_m"]["mean"] == pytest.approx(0.0141, abs=5e-5)
+
+
 @pytest.mark.slow
 def test_reduced_paper_experiment(tmp_path):
     """The paper's experiment on a 2 x 2 grid at two heights: every output, sane numbers."""
@@ -142,8 +157,10 @@ def test_reduced_paper_experiment(tmp_path):
     # The paper's equal-height assumption: decimetre-scale height error on this rig.
     assert ideal["paper"]["error_3d_m"]["mean"] > 0.05
     assert s["scenarios"]["as_built"]["solvers"]["exact"]["error_3d_m"]["mean"] > ideal["exact"]["error_3d_m"]["mean"]
-    assert s["error_budget"]["as_built"]["dominant_term"] in ("led_position_m", "tilt_deg", "focal_rel",
-                                                              "principal_point_px")
+    budget = s["error_budget"]["as_built"]
+    singles = {k: v["error_3d_m"]["mean"] for k, v in budget["terms"].items() if k != "all"}
+    assert set(singles) == {"led_position_m", "tilt_deg", "focal_rel", "principal_point_px"}
+    assert budget["dominant_term"] == max(singles, key=singles.get) and min(singles.values()) > 0
     for name in ("fixes.csv", "summary.md", "fig09_positions_ideal.png", "fig10_error_vs_height.png",
                  "fig11_error_cdf.png", "fig12_error_histogram.png"):
         assert (out / name).stat().st_size > 0

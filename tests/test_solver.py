@@ -486,7 +486,11 @@ def test_property_known_ids_random_geometry(obs, led_map, method, gravity):
        n=st.integers(2, 4), method=_method, use_gravity=st.booleans())
 def test_property_plausible_inputs(x, y, z, yaw, roll, pitch, noise, n, method, use_gravity):
     # Near-real inputs (projected LEDs plus up to 3 px of error): still never
-    # raises or returns NaN; a fix of noise-free-ish data is in the room.
+    # raises or returns NaN, and a fix lies in the room: below the lowest LED
+    # (2.0 m), at most 25 cm under the floor and within 1.5 m of the LEDs' centre
+    # (6000 random draws of these inputs: z in [-0.11, 2.0), |x|, |y| <= 1.15 m, an
+    # unknown tilt of up to 15 deg moving the fix by up to ~2 m x tan(15 deg)). With
+    # the tilt known and two LEDs the exact solver is within 10 cm (measured: 2.4 cm).
     pose = Pose.from_degrees(x, y, z, yaw, roll, pitch)
     ids = [1, 2, 3, 4][:n]
     obs = observe(_CAMERA, MAP4, pose, ids)
@@ -494,3 +498,8 @@ def test_property_plausible_inputs(x, y, z, yaw, roll, pitch, noise, n, method, 
     fix = solve_pose(obs, MAP4, _CAMERA, method=method,
                      gravity=(roll, pitch) if use_gravity else None)
     _check_fix(fix)
+    if fix.ok:
+        fx, fy, fz = fix.position_m
+        assert -0.25 <= fz < 2.0 and abs(fx) <= 1.5 and abs(fy) <= 1.5, fix
+        if method == "exact" and use_gravity and n == 2:
+            assert np.linalg.norm(fix.position_m - pose.position_m) < 0.10, fix

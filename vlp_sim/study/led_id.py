@@ -4,7 +4,10 @@
 (:func:`vlp_sim.data.features.extract_features`), fits a
 :class:`~vlp_sim.vlp.classifier.LedIdClassifier` and optionally scores a
 held-out split by pose; :func:`evaluate_model` writes accuracy, per-ID precision
-and recall, a confusion matrix (JSON and PNG) and accuracy against camera height.
+and recall, a confusion matrix (JSON and PNG), scikit-learn's classification
+report and accuracy against camera height. The metrics are scikit-learn's
+(``confusion_matrix``, ``precision_recall_fscore_support``,
+``classification_report``).
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from ..io import atomic_write_bytes, json_bytes
 from ..vlp.classifier import LedIdClassifier
 from .plots import plot_accuracy_vs_height, plot_confusion
 
-__all__ = ["split_by_pose", "evaluate_model", "train_model"]
+__all__ = ["split_by_pose", "evaluate_model", "train_model", "confusion", "per_id_scores"]
 
 
 def split_by_pose(pose_index: np.ndarray, test_fraction: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -51,23 +54,38 @@ def split_by_pose(pose_index: np.ndarray, test_fraction: float, seed: int = 0) -
     return np.sort(tr), np.sort(te)
 
 
-def _per_id(y: np.ndarray, p: np.ndarray, ids: list) -> dict:
-    out = {}
-    for i in ids:
-        tp = int(np.sum((y == i) & (p == i)))
-        n_true, n_pred = int(np.sum(y == i)), int(np.sum(p == i))
-        out[str(i)] = {"support": n_true, "predicted": n_pred,
-                       "precision": tp / n_pred if n_pred else None, "recall": tp / n_true if n_true else None}
-    return out
+def confusion(y: np.ndarray, p: np.ndarray, ids: list) -> np.ndarray:
+    """Confusion matrix (rows: true ID, columns: predicted ID, in the order of ``ids``).
+
+    :func:`sklearn.metrics.confusion_matrix`; all zeros when nothing was detected.
+    """
+    from sklearn.metrics import confusion_matrix
+
+    if len(y) == 0:
+        return np.zeros((len(ids), len(ids)), np.int64)
+    return confusion_matrix(y, p, labels=ids).astype(np.int64)
 
 
-def _confusion(y: np.ndarray, p: np.ndarray, ids: list) -> np.ndarray:
-    pos = {v: k for k, v in enumerate(ids)}
-    cm = np.zeros((len(ids), len(ids)), np.int64)
-    for a, b in zip(y, p):
-        if a in pos and b in pos:
-            cm[pos[a], pos[b]] += 1
-    return cm
+def per_id_scores(y: np.ndarray, p: np.ndarray, ids: list) -> dict:
+    """Per LED-ID support, number predicted, precision and recall (None where undefined).
+
+    :func:`sklearn.metrics.precision_recall_fscore_support` with ``zero_division=nan``,
+    nan reported as None (an ID never predicted has no precision, one never present no recall).
+    """
+    from sklearn.metrics import precision_recall_fscore_support
+
+    cm = confusion(y, p, ids)
+    if len(y):
+        prec, rec, _, support = precision_recall_fscore_support(y, p, labels=ids, zero_division=np.nan)
+    else:
+        prec = rec = np.full(len(ids), np.nan)
+        support = np.zeros(len(ids), int)
+    predicted = cm.sum(axis=0)
+
+    def num(v):
+        return None if np.isnan(v) else float(v)
+    return {str(i): {"support": int(support[k]), "predicted": int(predicted[k]), "precision": num(prec[k]),
+                     "recall": num(rec[k])} for k, i in enumerate(ids)}
 
 
 def _height_bins(z: np.ndarray, correct: np.ndarray, edges: np.ndarray) -> list:
@@ -89,8 +107,9 @@ def evaluate_model(model: LedIdClassifier, table: FeatureTable, out: str | Path 
     table : FeatureTable
         From :func:`extract_features` of a dataset the model was not trained on.
     out : path, optional
-        Folder for ``metrics.json``, ``confusion.png``, ``accuracy_vs_height.png``
-        and (``predictions=True``) ``predictions.csv``.
+        Folder for ``metrics.json``, ``confusion.png``, ``accuracy_vs_height.png``,
+        ``classification_report.txt`` (scikit-learn's) and (``predictions=True``)
+        ``predictions.csv``.
     title : str, optional
         Figure title (default: model and dataset names).
 
@@ -121,7 +140,7 @@ def evaluate_model(model: LedIdClassifier, table: FeatureTable, out: str | Path 
     lo = math.floor(zmin / step + 1e-9) * step
     hi = max(math.ceil(zmax / step - 1e-9) * step, lo + step)
     edges = np.round(np.arange(lo, hi + step / 2, step), 6)
-    cm = _confusion(y, pred, ids)
+    cm = confusion(y, pred, ids)
 
     def acc(m):
         return float(ok[m].mean()) if m.any() else None
@@ -147,7 +166,7 @@ def evaluate_model(model: LedIdClassifier, table: FeatureTable, out: str | Path 
         "end_to_end_accuracy": float(ok.sum() / len(table)) if len(table) else None,
         "errors": int((~ok).sum()),
         "ids_not_in_model": unknown,
-        "per_id": _per_id(y, pred, ids),
+        "per_id": per_id_scores(y, pred, ids),
         "confusion": {"ids": ids, "rows_true_cols_predicted": cm.tolist()},
         "accuracy_by_height": _height_bins(z, ok, edges),
         "confidence": {"mean_correct": float(conf[ok].mean()) if ok.any() else None,
@@ -174,6 +193,11 @@ def evaluate_model(model: LedIdClassifier, table: FeatureTable, out: str | Path 
         ttl = title or (f"{model.model.upper()} / {model.features} features on {table.meta.get('dataset')}: "
                         f"accuracy {100 * (summary['accuracy'] or 0):.2f} % ({summary['errors']} errors)")
         atomic_write_bytes(out / "metrics.json", json_bytes(summary))
+        if len(y):
+            from sklearn.metrics import classification_report
+
+            report = classification_report(y, pred, labels=ids, zero_division=np.nan, digits=4)
+            atomic_write_bytes(out / "classification_report.txt", (ttl + "\n\n" + report).encode())
         plot_confusion(cm, ids, ttl, out / "confusion.png")
         plot_accuracy_vs_height(summary["accuracy_by_height"], ttl, out / "accuracy_vs_height.png")
         if predictions:

@@ -2,8 +2,9 @@
 
 Each LED of a rolling-shutter VLP system is driven with its own PWM frequency
 and duty ratio, so its image is cut into bright and dark stripes whose period
-(lines) and bright fraction identify it. :class:`LedIdClassifier`
-(scikit-learn estimator style) fits a ``StandardScaler`` +
+(lines) and bright fraction identify it. :class:`LedIdClassifier`, a
+scikit-learn classifier (``clone``, ``cross_val_score``, ``GridSearchCV`` and
+``sklearn.metrics`` take it like any other), fits a ``StandardScaler`` +
 ``LinearDiscriminantAnalysis`` (the Fisher classifier) or ``StandardScaler`` +
 linear ``SVC`` (one-vs-one, which separates the inner cells of a frequency x
 duty grid that a one-vs-rest linear SVM cannot) and keeps only the fitted
@@ -31,6 +32,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
 
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes
@@ -56,12 +58,14 @@ def _ovo_pairs(k: int) -> np.ndarray:
     return np.array([(i, j) for i in range(k) for j in range(i + 1, k)], dtype=np.int64).reshape(-1, 2)
 
 
-class LedIdClassifier:
+class LedIdClassifier(ClassifierMixin, BaseEstimator):
     """LED-ID classifier on stripe features: Fisher LDA or a linear SVM, scaled inputs.
 
-    Follows scikit-learn's estimator style (parameters in the constructor, ``fit``
-    returns ``self``, fitted attributes end in ``_``). Scaling and the decision
-    functions are kept as plain arrays, so predictions need no scikit-learn and a
+    A scikit-learn estimator (``BaseEstimator``, ``ClassifierMixin``): parameters in
+    the constructor, ``fit(X, y)`` on a feature matrix returns ``self``, fitted
+    attributes end in ``_``, ``score`` is the accuracy, so ``sklearn.base.clone``,
+    ``cross_val_score`` and ``GridSearchCV`` work on it. Scaling and the decision
+    functions are kept as plain arrays: predictions are a numpy dot product and a
     saved model is data, not code.
 
     Parameters
@@ -115,21 +119,11 @@ class LedIdClassifier:
         self.random_state = random_state
 
     # --------------------------------------------------------------- sklearn protocol
+    # get_params, set_params, __repr__ and score (accuracy) come from BaseEstimator
+    # and ClassifierMixin; their tags (sklearn >= 1.6: __sklearn_tags__) say "classifier".
 
-    def get_params(self, deep: bool = True) -> dict:
-        return {"model": self.model, "features": self.features, "C": self.C, "shrinkage": self.shrinkage,
-                "random_state": self.random_state}
-
-    def set_params(self, **params) -> "LedIdClassifier":
-        for k, v in params.items():
-            if k not in self.get_params():
-                raise ValueError(f"invalid parameter {k!r} for LedIdClassifier")
-            setattr(self, k, v)
-        return self
-
-    def __repr__(self) -> str:
-        return (f"LedIdClassifier(model={self.model!r}, features={self.features!r}, C={self.C!r}, "
-                f"shrinkage={self.shrinkage!r})")
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "coef_")
 
     def _check_params(self) -> None:
         if self.model not in MODELS:
@@ -163,8 +157,9 @@ class LedIdClassifier:
 
         Parameters
         ----------
-        X : (n, F) array or list of LedObservation
-            Features of kind ``self.features``.
+        X : (n, F) array
+            Feature matrix of kind ``self.features`` (:func:`~vlp_sim.vlp.features.observation_features`
+            turns detections into one; a list of LedObservation is accepted too).
         y : (n,) int array
             True LED-IDs.
         info : dict, optional
@@ -257,7 +252,7 @@ class LedIdClassifier:
 
     def _votes(self, d: np.ndarray) -> np.ndarray:
         """(n, K) one-vs-one votes from (n, P) pairwise decision values."""
-        pairs = self._pairs_
+        pairs = self._pairs
         K = len(self.classes_)
         win = np.where(d > 0, pairs[:, 0], pairs[:, 1])
         flat = (np.arange(d.shape[0])[:, None] * K + win).ravel()
@@ -312,7 +307,7 @@ class LedIdClassifier:
             return self.classes_[k], p[np.arange(len(k)), k] * support
         votes = self._votes(d)
         k = np.argmax(votes, axis=1)
-        pairs = self._pairs_
+        pairs = self._pairs
         # Margin of the winner against each rival, signed so that positive favours the winner.
         signed = np.where(pairs[None, :, 0] == k[:, None], d, np.where(pairs[None, :, 1] == k[:, None], -d, np.inf))
         m = signed.min(axis=1) if signed.size else np.ones(len(k))
@@ -359,20 +354,16 @@ class LedIdClassifier:
         s = self.coef_ @ ((x - self.mean_) / self.scale_) + self.intercept_
         if self.model == "lda":
             return int(self.classes_[int(np.argmax(s))])
-        pairs = self._pairs_
+        pairs = self._pairs
         votes = np.bincount(np.where(s > 0, pairs[:, 0], pairs[:, 1]), minlength=len(self.classes_))
         return int(self.classes_[int(np.argmax(votes))])
 
     @property
-    def _pairs_(self) -> np.ndarray:
+    def _pairs(self) -> np.ndarray:
         p = getattr(self, "_pairs_cache", None)
         if p is None or len(p) != len(self.intercept_):
             p = self._pairs_cache = _ovo_pairs(len(self.classes_))
         return p
-
-    def score(self, X, y) -> float:
-        """Accuracy on (X, y)."""
-        return float(np.mean(self.predict(X) == np.asarray(y)))
 
     # ---------------------------------------------------------------------- file I/O
 
