@@ -3,7 +3,8 @@
 Every user-facing failure (bad config, bad input image, missing file) is a
 :class:`vlp_sim.errors.VlpSimError`: it is printed as one line on stderr and
 the command exits with status 2. Machine-read output (``locate``'s JSON) goes
-to stdout alone; progress and notes go to stderr.
+to stdout alone; progress and notes go to stderr: a bar on a terminal, a line
+every 10 s with rate and ETA elsewhere (:mod:`vlp_sim.progress`).
 
 Files are accepted as paths or, where vlp_sim ships one, by name
 (``--scene paper_rig``; :mod:`vlp_sim.resources`). Heavy modules load inside
@@ -97,7 +98,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     """The options every sharded run (dataset, experiment) takes: config, output, workers, scheduler."""
     p.add_argument("config", metavar="CONFIG",
                    help="config file (TOML), or the name of a shipped one (e.g. smoke_dataset)")
-    p.add_argument("--out", required=True, help="output folder (re-run the same command to resume)")
+    p.add_argument("--out", required=True,
+                   help="output folder, created (required; re-run the same command to resume)")
     p.add_argument("--workers", type=positive_int,
                    help="local worker processes (default: the config's run.workers, else 1)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
@@ -185,6 +187,8 @@ def cmd_train(args) -> int:
     from .study.led_id import train_model
 
     shrinkage = parse_shrinkage(args.shrinkage)
+    if not 0.0 <= args.min_confidence <= 1.0:
+        raise VlpSimError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     out = Path(args.out)
     if out.exists() and out.is_dir():
         raise VlpSimError(f"--out: {out} is a folder; give the model file's path (e.g. models/my_model.json)")
@@ -256,18 +260,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _sub(sub, "render", "render one labelled frame",
              "vlp-sim render --scene paper_rig --pose -0.3,0.1,0,90 --tilt 2,-1 --seed 3 --out out/frame1", cmd_render)
-    p.add_argument("--scene", required=True, help="scene file, or the name of a shipped scene (e.g. paper_rig)")
+    p.add_argument("--scene", required=True,
+                   help="scene file, or the name of a shipped scene, e.g. paper_rig (required)")
     p.add_argument("--pose", metavar="X,Y,Z,YAW_DEG",
                    help="camera position (m) and yaw (deg); default: the scene's [camera.pose]")
     p.add_argument("--tilt", metavar="ROLL_DEG,PITCH_DEG", help="camera roll and pitch (deg; default level)")
     p.add_argument("--seed", type=int, default=0, help="root seed: the same seed gives the same bytes (default 0)")
     p.add_argument("--exr", action="store_true", help="also write the linear frame as frame.exr (default off)")
-    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--out", required=True, help="output folder, created (required)")
 
     p = _sub(sub, "locate", "camera position and yaw from an image (JSON on stdout)",
              "vlp-sim locate out/frame1/frame.png --scene paper_rig", cmd_locate)
     p.add_argument("image", metavar="IMAGE", help="camera image (PNG, JPEG, TIFF; grey or colour, 8 or 16 bit)")
-    p.add_argument("--scene", required=True, help="scene with the LED map and camera: a file or a shipped name")
+    p.add_argument("--scene", required=True,
+                   help="scene with the LED map and camera: a file or a shipped name (required)")
     p.add_argument("--model", help="LED-ID model file or shipped name (default: models/<codebook>.json)")
     p.add_argument("--method", default="auto", choices=["auto", "exact", "paper", "pnp"],
                    help="pose solver: auto (PnP with 3+ LEDs, exact with 2), exact (two-LED closed form), "
@@ -301,13 +307,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train only on detections at least this confident, in [0, 1] (default 0: all)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split by pose and the SVM (default 0)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes running the detector (default 1)")
-    p.add_argument("--out", required=True, help="model file to write (JSON), e.g. out/model.json")
+    p.add_argument("--out", required=True, help="model file to write (JSON), e.g. out/model.json (required)")
 
     p = _sub(sub, "evaluate-id", "score an LED-ID model on a dataset",
              "vlp-sim evaluate-id out/model.json out/smoke --out out/eval", cmd_evaluate_id)
     p.add_argument("model", metavar="MODEL", help="model file from `vlp-sim train`, or a shipped model's name")
     p.add_argument("dataset", metavar="DATASET", help="dataset folder from `vlp-sim dataset`")
-    p.add_argument("--out", required=True, help="folder for metrics.json, confusion.png, ...")
+    p.add_argument("--out", required=True,
+                   help="folder for metrics.json, confusion.png, classification_report.txt, ... (required)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes running the detector (default 1)")
     p.add_argument("--predictions", action=argparse.BooleanOptionalAction, default=True,
                    help="write predictions.csv, one row per detected LED (default on)")

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes
+from ..progress import Progress
 from ..vlp.features import observation_features
 
 __all__ = ["FeatureTable", "extract_features"]
@@ -263,10 +264,7 @@ def extract_features(dataset: str | Path, *, workers: int = 1, cache: bool = Tru
     for p, _ in tasks:
         if not p.is_file():
             raise VlpSimError(f"{p}: missing frame (dataset incomplete? `vlp-sim validate {ds}`)")
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(tasks), unit="frame", desc=f"features {card.get('name', ds.name)}", file=sys.stderr,
-               disable=None if progress else True, dynamic_ncols=True)
+    bar = Progress(len(tasks), f"features {card.get('name', ds.name)}", "frame", enabled=progress)
     try:
         if workers <= 1:
             results = []

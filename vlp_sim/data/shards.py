@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import time
 from pathlib import Path
 
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes, remove_stale_temporaries
+from ..progress import Progress
 from .config import DatasetConfig
 from .executor import run_tasks
 
@@ -92,15 +92,12 @@ def prepare_output(out: Path, cfg: DatasetConfig, kind: str) -> str:
 def execute_shards(cfg: DatasetConfig, out: Path, fn, kind: str, workers: int, scheduler: str | None,
                    progress_unit: str = "frame") -> dict:
     """Run the incomplete shards of ``cfg`` into ``out``; return timing figures."""
-    from tqdm import tqdm
-
     digest = prepare_output(out, cfg, kind)
     todo = [s for s in range(cfg.n_shards) if not shard_complete(out, s, digest)]
     done_frames = cfg.frames - sum(len(cfg.shard_frames(s)) for s in todo)
     t0 = time.perf_counter()
     variants = set()
-    bar = tqdm(total=cfg.frames, initial=done_frames, unit=progress_unit, desc=f"{kind} {cfg.name}",
-               file=sys.stderr, disable=None, dynamic_ncols=True)
+    bar = Progress(cfg.frames, f"{kind} {cfg.name}", progress_unit, initial=done_frames)
     try:
         for result in run_tasks(fn, cfg, todo, workers, scheduler):
             variants.add(result.pop("variant", None))
