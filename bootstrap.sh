@@ -4,7 +4,8 @@
 #   bash bootstrap.sh test   # set up, then run the test suite
 # Set-up: the system LLVM library Mitsuba's LLVM variants need (Debian's libllvm19,
 # installed with apt-get when missing and possible), a virtual environment in .venv,
-# and the package with its test and Dask extras. Re-running skips what is done.
+# and the package with its test and Dask extras. Re-running skips what is done: no
+# apt-get once an LLVM >= 17 is found, no pip while pyproject.toml is unchanged.
 set -euo pipefail
 cd "$(dirname "$0")"
 task="${1:-test}"; shift || true
@@ -38,7 +39,11 @@ stamp=.venv/.vlp_sim_installed
 want="$(cat pyproject.toml | sha1sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >&2 || true
-  .venv/bin/python -m pip install -q -e ".[test,dask]" >&2
+  # setuptools reports every editable install of a package-dir layout with an
+  # informational "Editable installation" warning (pip shows backend warnings):
+  # ignore that one message only; errors and every other warning still show.
+  PYTHONWARNINGS="ignore:Editable installation:UserWarning${PYTHONWARNINGS:+,$PYTHONWARNINGS}" \
+    .venv/bin/python -m pip install -q -e ".[test,dask]" >&2
   echo "$want" > "$stamp"
 fi
 
