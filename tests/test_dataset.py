@@ -112,16 +112,17 @@ def test_killed_run_resumes_to_identical_dataset(tmp_path):
     assert not (out / "card.json").exists()
     assert validate_dataset(out)  # incomplete: validate says so
     # Damage a committed frame too: resume must redo that shard.
+    digest = load_dataset_config(cfg).digest()
+    assert shard_complete(out, 0, digest)
     (out / "frames/000000.png").write_bytes(b"half a png")
+    assert not shard_complete(out, 0, digest)
     rng = random.Random(5)
     for _ in range(2):
         run_and_kill(lambda: (out / "config.json").exists(), extra_delay_s=rng.uniform(0.5, 3.0))
     # A killed writer's temporary, as SIGKILL mid-write leaves it: resume clears it.
     (out / "frames" / ".000002.png.k1ll3d.part").write_bytes(b"partial")
-    # What the resume must redo: every shard not intact now (shard 0 at least, whose frame was damaged).
-    digest = load_dataset_config(cfg).digest()
+    # What the last run must redo: every shard not intact now (the killed runs resumed too).
     redo = [s for s in range(4) if not shard_complete(out, s, digest)]
-    assert 0 in redo
     rc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert tree_bytes(out) == tree_bytes(ref)

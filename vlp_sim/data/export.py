@@ -27,6 +27,7 @@ import numpy as np
 from .. import backend
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes
+from ..resources import is_name, shipped
 from ..sim.render import led_outline
 from .config import DatasetConfig, load_dataset_config
 from .plan import FRAME_COLUMNS, LED_COLUMNS, pose_spec, run_dataset_shard
@@ -249,8 +250,8 @@ def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, worker
 
     Parameters
     ----------
-    config : path or DatasetConfig
-        The dataset config.
+    config : path, name or DatasetConfig
+        The dataset config: a file, or the name of a shipped one (``smoke_dataset``).
     out : path
         Output folder (created; a folder holding a run of the same config is resumed).
     workers : int, optional
@@ -258,6 +259,8 @@ def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, worker
     scheduler : str, optional
         Dask scheduler address (default: the config's ``run.scheduler``).
     """
+    if isinstance(config, str) and is_name(config, "experiments"):
+        config = shipped("experiments", config)
     cfg = config if isinstance(config, DatasetConfig) else load_dataset_config(config)
     out = Path(out)
     timing = execute_shards(cfg, out, run_dataset_shard, "dataset", workers or cfg.workers,

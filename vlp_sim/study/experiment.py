@@ -34,6 +34,7 @@ from ..data.config import DatasetConfig, Perturbation, load_dataset_config, pars
 from ..data.plan import pose_spec, render_shard_frames
 from ..data.shards import execute_shards, shard_manifest_path
 from ..io import atomic_write_bytes, json_bytes
+from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
 from ..vlp.locate import default_model_path, load_model, locate_detailed
 from ..vlp.solver import solve_pose
@@ -94,7 +95,9 @@ class Experiment:
 
 
 def load_experiment(path: str | Path) -> Experiment:
-    """Load and validate an experiment config (``kind = "experiment"``)."""
+    """Load and validate an experiment config (``kind = "experiment"``): a file or a shipped name."""
+    if isinstance(path, str) and is_name(path, "experiments"):
+        path = shipped("experiments", path)
     path = Path(path)
     base = load_dataset_config(path, kind="experiment",
                                other_sections=("scenarios", "solvers", "model", "budget", "sweep"))
