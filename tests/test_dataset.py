@@ -5,7 +5,6 @@ import csv
 import json
 import os
 import random
-import shutil
 import signal
 import socket
 import subprocess
@@ -20,25 +19,12 @@ from vlp_sim.errors import ConfigError
 from vlp_sim.data.config import load_dataset_config
 from vlp_sim.data.executor import loopback_cluster
 from vlp_sim.data.export import generate_dataset
+from vlp_sim.data.shards import shard_complete
 from vlp_sim.data.validate import validate_dataset
 
-from conftest import ROOT
+from helpers import ROOT, SMOKE, tree_bytes
 
-SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 VLP = [sys.executable, "-m", "vlp_sim"]
-
-
-def tree_bytes(d: Path) -> dict:
-    """Every file of a dataset except the timing record, as bytes."""
-    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
-            if p.is_file() and p.name != "timing.json"}
-
-
-@pytest.fixture(scope="module")
-def smoke_dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("smoke") / "ds"
-    generate_dataset(SMOKE, out)
-    return out
 
 
 def test_smoke_dataset_is_complete_and_self_describing(smoke_dataset):
@@ -72,9 +58,8 @@ def test_two_workers_give_identical_files(smoke_dataset, tmp_path):
     assert t["workers"] == 2 and t["frames_rendered"] == 8
 
 
-def test_validate_catches_deleted_altered_and_extra_files(smoke_dataset, tmp_path):
-    d = tmp_path / "copy"
-    shutil.copytree(smoke_dataset, d)
+def test_validate_catches_deleted_altered_and_extra_files(smoke_dataset, smoke_copy):
+    d = smoke_copy
     (d / "frames/000003.png").unlink()
     data = bytearray((d / "frames/000005.png").read_bytes())
     data[len(data) // 2] ^= 0x01
@@ -127,23 +112,28 @@ def test_killed_run_resumes_to_identical_dataset(tmp_path):
     assert not (out / "card.json").exists()
     assert validate_dataset(out)  # incomplete: validate says so
     # Damage a committed frame too: resume must redo that shard.
+    digest = load_dataset_config(cfg).digest()
+    assert shard_complete(out, 0, digest)
     (out / "frames/000000.png").write_bytes(b"half a png")
+    assert not shard_complete(out, 0, digest)
     rng = random.Random(5)
     for _ in range(2):
         run_and_kill(lambda: (out / "config.json").exists(), extra_delay_s=rng.uniform(0.5, 3.0))
     # A killed writer's temporary, as SIGKILL mid-write leaves it: resume clears it.
     (out / "frames" / ".000002.png.k1ll3d.part").write_bytes(b"partial")
+    # What the last run must redo: every shard not intact now (the killed runs resumed too).
+    redo = [s for s in range(4) if not shard_complete(out, s, digest)]
     rc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert tree_bytes(out) == tree_bytes(ref)
     assert validate_dataset(out) == []
     timing = json.loads((out / "timing.json").read_text())
-    assert timing["frames_resumed"] >= 0 and timing["frames_rendered"] <= 8
+    assert timing["frames_rendered"] == 2 * len(redo) and timing["shards_run"] == len(redo)
+    assert timing["frames_resumed"] == 8 - 2 * len(redo)
 
 
-def test_resume_refuses_other_config(smoke_dataset, tmp_path, capsys):
-    d = tmp_path / "copy"
-    shutil.copytree(smoke_dataset, d)
+def test_resume_refuses_other_config(smoke_dataset, smoke_copy, tmp_path, capsys):
+    d = smoke_copy
     cfg = _config_variant(tmp_path, **{"seed = 7": "seed = 8"})
     assert main(["dataset", str(cfg), "--out", str(d)]) == 2
     assert "another config" in capsys.readouterr().err

@@ -112,16 +112,17 @@ def stored_camera(native: Camera, rotation_deg: int) -> Camera:
     W, H = native.width, native.height
     cx, cy = native.cx, native.cy
     k1, k2, p1, p2, k3 = (float(v) for v in native.dist)
+    n1, n2 = 0.0 - p1, 0.0 - p2     # (not -p, which turns 0.0 into -0.0)
     swap = {"rows": "columns", "columns": "rows"}
     if rotation_deg == 0:
         return native
     if rotation_deg == 90:
         return native.replace(width=H, height=W, fx=native.fy, fy=native.fx, cx=H - 1 - cy, cy=cx,
-                              dist=np.array([k1, k2, p2, -p1, k3]), rolling_axis=swap[native.rolling_axis])
+                              dist=np.array([k1, k2, p2, n1, k3]), rolling_axis=swap[native.rolling_axis])
     if rotation_deg == 180:
-        return native.replace(cx=W - 1 - cx, cy=H - 1 - cy, dist=np.array([k1, k2, -p1, -p2, k3]))
+        return native.replace(cx=W - 1 - cx, cy=H - 1 - cy, dist=np.array([k1, k2, n1, n2, k3]))
     return native.replace(width=H, height=W, fx=native.fy, fy=native.fx, cx=cy, cy=W - 1 - cx,
-                          dist=np.array([k1, k2, -p2, p1, k3]), rolling_axis=swap[native.rolling_axis])
+                          dist=np.array([k1, k2, n2, p1, k3]), rolling_axis=swap[native.rolling_axis])
 
 
 def _parse_sensor(sec: Section) -> Camera:
