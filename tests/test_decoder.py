@@ -87,8 +87,11 @@ def test_uncertain_period_is_refused():
 def test_fallback_uncertainty_without_period_std():
     f, se = measured_frequency(Obs(1.0 / (3000 * T_ROW)), T_ROW)
     assert f == pytest.approx(3000) and se == pytest.approx(30.0)       # FALLBACK_PERIOD_REL_SE = 1 %
-    f, se = measured_frequency(Obs(1.0 / (3000 * T_ROW), period_std_rows=0.0), T_ROW, T_ROW * 0.002)
-    assert se == pytest.approx(6.0)                                       # the row time's own 0.2 %
+    f, se = measured_frequency(Obs(1.0 / (3000 * T_ROW), period_std_rows=0.0), T_ROW)
+    assert se == pytest.approx(30.0)                                      # 0.0: not measured
+    P = 1.0 / (3000 * T_ROW)
+    f, se = measured_frequency(Obs(P, period_std_rows=0.003 * P), T_ROW, T_ROW * 0.004)
+    assert se == pytest.approx(3000 * 0.005, rel=1e-6)                    # 0.3 % and 0.4 % in quadrature
 
 
 def test_duty_decides_where_a_frequency_carries_several():

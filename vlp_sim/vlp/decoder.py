@@ -139,7 +139,7 @@ def measured_frequency(obs, row_time_s: float, row_time_se_s: float = 0.0):
     ----------
     obs : LedObservation
         Needs ``stripe_period_rows`` (lines); ``period_std_rows`` (lines, standard
-        error) is used when present, else :data:`FALLBACK_PERIOD_REL_SE`.
+        error) is used when present and positive, else :data:`FALLBACK_PERIOD_REL_SE`.
     row_time_s, row_time_se_s : float
         Row time and its standard error (s).
     """
@@ -151,7 +151,8 @@ def measured_frequency(obs, row_time_s: float, row_time_se_s: float = 0.0):
         se = float(se)
     except (TypeError, ValueError):
         se = None
-    if se is None or not math.isfinite(se) or se < 0.0:
+    if se is None or not math.isfinite(se) or se <= 0.0:
+        # Not reported (a detector may say 0.0 for "not measured"): assume one.
         se = FALLBACK_PERIOD_REL_SE * P
     f = 1.0 / (P * row_time_s)
     rel = math.hypot(se / P, row_time_se_s / row_time_s)
