@@ -22,9 +22,10 @@ frequencies are known *as a set* (not which LED has which) calibrate it:
    A common offset of all drives (every lamp 1 % fast) is not observable here
    and biases the estimate by as much.
 
-It needs two or more matched LEDs; when another line rate matches as many
-LEDs (a harmonic alias such as ``L`` and ``2 L`` for ``{2, 4} kHz``), the fit
-says it is ambiguous and lists the alternatives.
+It needs two or more matched LEDs. Another line rate that matches as many LEDs
+(a harmonic alias such as ``L`` and ``2 L`` for ``{2, 4} kHz``, or 7/6 L for
+``{3, 3.5, 4}`` among ``{2, 2.5, ..., 4}`` kHz) is listed with its chi-square
+excess; the fit is ambiguous when that excess is under :data:`AMBIGUITY_CHI2`.
 """
 from __future__ import annotations
 
@@ -35,7 +36,11 @@ from ..errors import VlpSimError
 from .decoder import FALLBACK_PERIOD_REL_SE
 from .detection import detect_leds
 
-__all__ = ["RowTimeFit", "fit_row_time", "calibration_periods", "DEFAULT_ROW_TIME_RANGE_S"]
+__all__ = ["RowTimeFit", "fit_row_time", "calibration_periods", "DEFAULT_ROW_TIME_RANGE_S", "AMBIGUITY_CHI2"]
+
+#: An alias matching as many periods makes the fit ambiguous unless its chi-square exceeds
+#: the best one's by this much (scaled by the best fit's Birge ratio squared): ~3 sigma.
+AMBIGUITY_CHI2 = 9.0
 
 #: Row times searched by default (s): 2 us to 100 us holds the CMOS sensors of
 #: phones and machine-vision cameras (the Lumia 1020: 21 us; the iPhone 5: 18 us).
@@ -60,9 +65,10 @@ class RowTimeFit:
     birge_ratio : float or None
         ``sqrt(chi2 / (n - 1))`` (1 when the scatter matches the stated errors).
     ambiguous : bool
-        Another line rate matches as many periods.
+        Another line rate matches as many periods about as well.
     alternatives : tuple of dict
-        Those line rates: ``row_time_s``, ``matched``, ``birge_ratio``.
+        Line rates matching as many periods: ``row_time_s``, ``matched``,
+        ``birge_ratio``, ``delta_chi2`` (chi-square excess over the best fit).
     reason : str
         Why it failed; empty when ok.
     """
@@ -225,9 +231,14 @@ def fit_row_time(periods, frequencies, *, row_time_range_s=DEFAULT_ROW_TIME_RANG
                      "residual_rel": (L / P) / f - 1.0})
     miss = [{**clean[k][2], "period_rows": clean[k][0], "frequency_hz_at_fit": L / clean[k][0]}
             for k in unmatched]
-    alts = [{"row_time_s": 1.0 / s[0], "matched": len(s[3]), "birge_ratio": birge(s)}
-            for s in sols[1:] if len(s[3]) == n]
-    return RowTimeFit("ok", T, se_T, tuple(leds), tuple(miss), b, bool(alts), tuple(alts),
+    # Another line rate matching as many periods is a real alternative unless its fit is
+    # much worse: chi-square larger by AMBIGUITY_CHI2 or more, in units of the best fit's
+    # own scatter (so underestimated period errors do not make a doubtful alias look excluded).
+    scale = max(1.0, (b or 0.0) ** 2)
+    alts = [{"row_time_s": 1.0 / s[0], "matched": len(s[3]), "birge_ratio": birge(s),
+             "delta_chi2": (s[2] - chi2) / scale} for s in sols[1:] if len(s[3]) == n]
+    doubtful = any(a["delta_chi2"] < AMBIGUITY_CHI2 for a in alts)
+    return RowTimeFit("ok", T, se_T, tuple(leds), tuple(miss), b, doubtful, tuple(alts),
                       extra={"frequencies_matched": len(groups)})
 
 
