@@ -293,4 +293,6 @@ def test_report_on_two_photos(truth, tmp_path, capsys, monkeypatch):
         assert fix["status"] == p["status"]
     md = (out / "summary.md").read_text()
     assert "02-08-21-25" in md and "| 4 / 4 |" in md
+    rt = json.loads((out / "row_time.json").read_text())["luxapose_chandelier"]
+    assert rt["status"] == "ok" and rt["leds_used"] == 7 and abs(rt["deviation_rel"]) < 0.015
     shutil.rmtree(out)

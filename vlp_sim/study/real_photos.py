@@ -14,9 +14,13 @@ LED map and codebook), then a comparison with the photo's truth, where given:
 - **spurious**: striped detections near no truth LED (and IDs given to them),
   and unmodulated lamps that were identified;
 - **fix**: status, position, yaw, roll, pitch, RMS residual, whether it was
-  ambiguous, and whether the position lies in the range the photo's notes give.
+  ambiguous, and whether the position lies in the range the photo's notes give;
+- **row time**: :func:`vlp_sim.vlp.row_time.fit_row_time` on the photo's striped
+  detections with its scene's codebook frequencies (which LED is which is not
+  used), per photo and pooled over the photos of each scene, against the
+  camera's row time.
 
-Outputs in ``--out``: ``summary.md`` (the tables), ``summary.json``,
+Outputs in ``--out``: ``summary.md`` (the tables), ``summary.json``, ``row_time.json``,
 ``photos.csv`` (one row per photo), ``leds.csv`` (one row per truth LED),
 ``fixes/<photo>.json`` (what ``vlp-sim locate`` prints) and
 ``overlays/<photo>.png``: a reduced full view (outlines, truth marks) beside
@@ -57,6 +61,7 @@ from ..resources import resolve
 from ..sim.scene import load_scene
 from ..vlp.decoder import DEFAULT_TOLERANCE
 from ..vlp.locate import FREQUENCY, locate_detailed
+from ..vlp.row_time import fit_row_time, periods_from_detections
 
 __all__ = ["RealPhotosConfig", "load_real_photos", "run_real_photos", "is_real_photos_config", "ENV_ROOT"]
 
@@ -212,6 +217,15 @@ def _score(spec: PhotoSpec, res, radius_px: float, scene) -> tuple[dict, list]:
         "time_detect_s": res.t_detect_s, "note": spec.note,
     }
     return photo, rows
+
+
+def _row_time(periods, scene) -> dict:
+    """The row time of one photo's periods against its scene's camera (relative deviation, SE)."""
+    fit = fit_row_time(periods, sorted({led.profile.frequency_hz for led in scene.leds}))
+    if not fit.ok:
+        return {"row_time_s": None, "row_time_dev_rel": None, "row_time_se_rel": None}
+    return {"row_time_s": fit.row_time_s, "row_time_dev_rel": fit.row_time_s / scene.camera.row_time_s - 1.0,
+            "row_time_se_rel": fit.row_time_se_s / fit.row_time_s}
 
 
 # ----------------------------------------------------------------------------- overlays
@@ -371,7 +385,8 @@ def _csv(rows: list, keys: list) -> bytes:
 _PHOTO_KEYS = ["photo", "scene", "leds_present", "leds_found", "ids_right", "ids_wrong", "spurious_striped",
                "spurious_identified", "unmodulated_present", "unmodulated_identified", "freq_error_median_rel",
                "freq_error_max_rel", "status", "reason", "position_m", "yaw_deg", "roll_deg", "pitch_deg",
-               "residual_px", "ambiguous", "in_noted_range", "leds_detected", "time_s"]
+               "residual_px", "ambiguous", "in_noted_range", "leds_detected", "row_time_dev_rel", "row_time_se_rel",
+               "time_s"]
 _LED_KEYS = ["photo", "truth_hz", "truth_center_px", "found", "offset_px", "frequency_hz", "frequency_error_rel",
              "led_id", "id_hz", "id", "id_confidence", "id_status", "used"]
 
@@ -397,6 +412,7 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
         model = str(resolve("models", model, cfg.path.parent))
     photos, leds = [], []
     scenes: dict = {}
+    pooled: dict = {}
     for spec in cfg.photos:
         t0 = time.perf_counter()
         img = read_image(cfg.photo_root / spec.file)
@@ -410,6 +426,9 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
             raise VlpSimError(f"{spec.file}: {exc}") from None
         photo, rows = _score(spec, res, cfg.match_radius_px, scene)
         photo["time_read_s"] = t_read
+        per = periods_from_detections(res.detections, meta={"photo": spec.file.name})
+        pooled.setdefault(scene.name, (scene, []))[1].extend(per)
+        photo.update(_row_time(per, scene))
         photos.append(photo)
         leds += rows
         stem = spec.file.stem
@@ -434,7 +453,19 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
         "residual_max_px": max((p["residual_px"] for p in photos if p["residual_px"] is not None), default=None),
         "time_median_s": statistics.median(p["time_s"] for p in photos),
     }
+    row_times = {}
+    for name, (scene, per) in pooled.items():
+        fit = fit_row_time(per, sorted({led.profile.frequency_hz for led in scene.leds}))
+        d = fit.to_dict()
+        d["camera_row_time_s"] = scene.camera.row_time_s
+        d["deviation_rel"] = fit.row_time_s / scene.camera.row_time_s - 1.0 if fit.ok else None
+        d["photos"] = sum(1 for p in photos if p["scene"] == name)
+        row_times[name] = d
+    atomic_write_bytes(out / "row_time.json", json_bytes(to_jsonable(row_times)))
     summary = {"name": cfg.name, "description": cfg.description, "config": cfg.path.name, "totals": totals,
+               "row_time": {k: {x: v[x] for x in ("status", "row_time_s", "row_time_se_s", "camera_row_time_s",
+                                                  "deviation_rel", "leds_used", "photos", "ambiguous", "reason")}
+                            for k, v in row_times.items()},
                "photos": photos, "leds": leds}
     atomic_write_bytes(out / "summary.json", json_bytes(to_jsonable(summary)))
     md = _markdown(cfg, photos, leds)
@@ -445,6 +476,17 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
            f"{_pct(t['freq_error_max_rel'], 2)} %; {t['fixes_with_3_leds']} fixes of {t['photos_with_3_leds']} "
            f"photos with 3+ LEDs ({t['fixes_ambiguous']} ambiguous); median time {t['time_median_s']:.2f} s per "
            "photo (detect + identify + solve, one process).\n")
+    md += ("\nRow time from the striped detections and the scene's codebook frequencies (which LED is which "
+           "unused; `vlp-sim calibrate-row-time`), against the camera file's:\n\n"
+           "| scene | photos | LEDs | row time (s) | standard error | vs camera (%) | per photo (%) |\n"
+           "|---|---|---|---|---|---|---|\n")
+    for name, d in row_times.items():
+        per = ", ".join(_pct(p["row_time_dev_rel"], 2) for p in photos if p["scene"] == name)
+        if d["status"] == "ok":
+            md += (f"| {name} | {d['photos']} | {d['leds_used']} | {d['row_time_s']:.4e} | "
+                   f"{100 * d['row_time_se_s'] / d['row_time_s']:.2f} % | {_pct(d['deviation_rel'], 2)} | {per} |\n")
+        else:
+            md += f"| {name} | {d['photos']} | - | failed: {d['reason']} | - | - | {per} |\n"
     atomic_write_bytes(out / "summary.md", md.encode())
     atomic_write_bytes(out / "photos.csv", _csv(photos, _PHOTO_KEYS))
     atomic_write_bytes(out / "leds.csv", _csv(leds, _LED_KEYS))

@@ -36,7 +36,7 @@ from ..errors import VlpSimError
 from .decoder import FALLBACK_PERIOD_REL_SE
 from .detection import detect_leds
 
-__all__ = ["RowTimeFit", "fit_row_time", "calibration_periods", "DEFAULT_ROW_TIME_RANGE_S", "AMBIGUITY_CHI2"]
+__all__ = ["RowTimeFit", "fit_row_time", "calibration_periods", "periods_from_detections", "DEFAULT_ROW_TIME_RANGE_S", "AMBIGUITY_CHI2"]
 
 #: An alias matching as many periods makes the fit ambiguous unless its chi-square exceeds
 #: the best one's by this much (scaled by the best fit's Birge ratio squared): ~3 sigma.
@@ -242,6 +242,24 @@ def fit_row_time(periods, frequencies, *, row_time_range_s=DEFAULT_ROW_TIME_RANG
                       extra={"frequencies_matched": len(groups)})
 
 
+def periods_from_detections(detections, min_confidence: float = 0.3, meta: dict | None = None) -> list:
+    """``(period_rows, period_se_rows or None, dict)`` of the striped, confident detections.
+
+    Detections flagged as not modulated (or without a period) are left out; each
+    entry carries ``meta`` and the detection's centre (px).
+    """
+    out = []
+    for d in detections:
+        if d.confidence < min_confidence or not d.stripe_period_rows > 0:
+            continue
+        if any(getattr(d, n, True) is False for n in ("modulated", "is_beacon", "beacon")):
+            continue
+        m = dict(meta or {})
+        m["center_px"] = [round(float(d.center_px[0]), 2), round(float(d.center_px[1]), 2)]
+        out.append((float(d.stripe_period_rows), getattr(d, "period_std_rows", None), m))
+    return out
+
+
 def calibration_periods(image, rolling_axis: str = "auto", min_confidence: float = 0.3, meta: dict | None = None):
     """Stripe periods of the striped LEDs in one image, for :func:`fit_row_time`.
 
@@ -264,16 +282,7 @@ def calibration_periods(image, rolling_axis: str = "auto", min_confidence: float
         The periods and the rolling axis used.
     """
     def periods_of(dets):
-        out = []
-        for d in dets:
-            if d.confidence < min_confidence or not d.stripe_period_rows > 0:
-                continue
-            if any(getattr(d, n, True) is False for n in ("modulated", "is_beacon", "beacon")):
-                continue
-            m = dict(meta or {})
-            m["center_px"] = [round(float(d.center_px[0]), 2), round(float(d.center_px[1]), 2)]
-            out.append((float(d.stripe_period_rows), getattr(d, "period_std_rows", None), m))
-        return out
+        return periods_from_detections(dets, min_confidence, meta)
 
     if rolling_axis != "auto":
         return periods_of(detect_leds(image, rolling_axis=rolling_axis)), rolling_axis
