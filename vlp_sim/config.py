@@ -21,19 +21,29 @@ else:  # pragma: no cover - exercised only on Python 3.10
 
 
 def load_toml(path: str | Path) -> dict:
-    """Parse a TOML file, turning every failure into a :class:`ConfigError`."""
+    """Parse a TOML file, turning every failure into a :class:`ConfigError`.
+
+    The file is read with :func:`vlp_sim.io.read_bytes_limited` (a regular file of
+    at most :data:`vlp_sim.io.MAX_CONFIG_BYTES`), so a device, a pipe or a huge
+    file is refused before it is read.
+    """
+    from .io import MAX_CONFIG_BYTES, read_bytes_limited
+
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(p, "", "file not found")
-    if not p.is_file():
-        raise ConfigError(p, "", "is not a file")
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        raw = read_bytes_limited(p, MAX_CONFIG_BYTES, "config file")
+    except VlpSimError as exc:
+        msg = str(exc)
+        prefix = f"{p}: "
+        raise ConfigError(p, "", msg[len(prefix):] if msg.startswith(prefix) else msg) from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(p, "", f"malformed TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(p, "", f"cannot be read: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(p, "", f"cannot be read: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except RecursionError:
+        raise ConfigError(p, "", "malformed TOML: arrays or tables nested too deeply") from None
 
 
 _MISSING = object()

@@ -15,13 +15,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Section, load_toml
-from ..errors import ConfigError
+from ..errors import ConfigError, VlpSimError
 from ..io import json_bytes, to_jsonable
 from ..sim.led import Codebook, check_resolvable, load_codebook
-from ..sim.scene import Scene, load_scene, parse_camera, parse_render
+from ..sim.scene import Scene, check_scene, load_scene, parse_camera, parse_render
 from ..sim.sensor import load_sensor
 
-__all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation"]
+__all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation",
+           "check_dataset_physics", "PERTURB_TRUNCATION", "MAX_FRAMES", "MAX_SHARDS"]
+
+#: As-built errors are Gaussians truncated at this many sigma (docs/design.md
+#: section 12): the checks that a perturbed rig stays physical hold for every draw.
+PERTURB_TRUNCATION = 5.0
+#: Most frames in one dataset or experiment scenario.
+MAX_FRAMES = 10_000_000
+#: Most shards in one run (frames / shard_size): each is a task and a manifest.
+MAX_SHARDS = 1_000_000
 
 @dataclass(frozen=True)
 class PoseSampling:
@@ -113,17 +122,70 @@ def parse_perturbation(sec: Section, base: Perturbation | None = None) -> Pertur
     """Read a ``[perturb]`` table (1-sigma spreads; every key optional, defaults from ``base``).
 
     Keys: ``led_position_m`` (m per axis, <= 0.5), ``tilt_deg`` (deg about each
-    axis, <= 30), ``focal_rel`` (relative, <= 0.5), ``principal_point_px`` (px, <= 1000).
+    axis, <= 8), ``focal_rel`` (relative, <= 0.1), ``principal_point_px`` (px, <= 1000).
+    Each draw is truncated at :data:`PERTURB_TRUNCATION` sigma;
+    :func:`check_dataset_physics` checks that the rig stays physical at that extreme.
     """
     b = base or Perturbation()
+    # Draws are truncated at PERTURB_TRUNCATION (5) sigma: a 0.1 focal spread moves
+    # the focal length by at most 50 %, an 8 deg tilt spread by at most 40 deg.
     p = Perturbation(
         led_position_m=sec.number("led_position_m", b.led_position_m, min=0.0, max=0.5),
-        tilt_deg=sec.number("tilt_deg", b.tilt_deg, min=0.0, max=30.0),
-        focal_rel=sec.number("focal_rel", b.focal_rel, min=0.0, max=0.5),
+        tilt_deg=sec.number("tilt_deg", b.tilt_deg, min=0.0, max=8.0),
+        focal_rel=sec.number("focal_rel", b.focal_rel, min=0.0, max=0.1),
         principal_point_px=sec.number("principal_point_px", b.principal_point_px, min=0.0, max=1000.0),
     )
     sec.finish()
     return p
+
+
+def check_dataset_physics(cfg: DatasetConfig, err=None) -> None:
+    """The scene checks of :func:`vlp_sim.sim.scene.check_scene` on a config's scene as overridden.
+
+    Also at the extremes of what the plan draws: LEDs moved by the truncated
+    perturbation (:data:`PERTURB_TRUNCATION` sigma) stay inside the room and above
+    the highest camera position; the tilted camera stays within 89 deg of level;
+    the perturbed principal point stays on the sensor; every exposure of
+    ``[frame] exposure_s`` shows every LED (any drive of the codebook) without
+    overflowing the sensor model; frame and shard counts stay within
+    :data:`MAX_FRAMES` and :data:`MAX_SHARDS`.
+
+    Parameters
+    ----------
+    cfg : DatasetConfig
+        The resolved config (a scenario of an experiment included).
+    err : callable, optional
+        ``err(key, message)`` -> exception; default a :class:`ConfigError` of ``cfg.path``.
+    """
+    err = err or (lambda key, m: ConfigError(cfg.path, key, m))
+    k = PERTURB_TRUNCATION
+    pt, ps, sc = cfg.perturb, cfg.poses, cfg.scene
+    if cfg.frames > MAX_FRAMES:
+        raise err("frames", f"{cfg.frames} frames, more than the {MAX_FRAMES} of one run; split the set into "
+                  "several configs (different seeds)")
+    if cfg.n_shards > MAX_SHARDS:
+        raise err("shard_size", f"{cfg.frames} frames in shards of {cfg.shard_size} make {cfg.n_shards} shards, more "
+                  f"than the {MAX_SHARDS} of one run; raise shard_size")
+    if ps.mode == "list":
+        z_top = max(p[2] for p in ps.poses)
+        tilt = max(max(abs(p[4]), abs(p[5])) for p in ps.poses)
+    else:
+        z_top = max(ps.z_m)
+        tilt = max(abs(v) for v in (*ps.roll_deg, *ps.pitch_deg))
+    if tilt + k * pt.tilt_deg >= 89.0:
+        raise err("perturb.tilt_deg", f"poses tilted up to {tilt:g} deg plus {k:g} sigma of {pt.tilt_deg:g} deg "
+                  "reach 89 deg from level: the camera would not look up")
+    cam = sc.camera
+    m = k * pt.principal_point_px
+    if pt.principal_point_px and not (-0.5 <= cam.cx - m and cam.cx + m <= cam.width - 0.5
+                                      and -0.5 <= cam.cy - m and cam.cy + m <= cam.height - 0.5):
+        raise err("perturb.principal_point_px", f"{k:g} sigma of {pt.principal_point_px:g} px moves the principal "
+                  f"point ({cam.cx:g}, {cam.cy:g}) px off the {cam.width} x {cam.height} sensor")
+    profiles = [cfg.codebook[i] for i in cfg.codebook.ids] if cfg.assign == "random" else None
+    led_key = "perturb.led_position_m" if pt.led_position_m else "scene"
+    check_scene(sc, lambda key, msg: err(led_key if key == "leds" else key, msg),
+                exposures=cfg.exposure_s, profiles=profiles, led_spread_m=k * pt.led_position_m,
+                camera_top_m=z_top)
 
 
 def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections: tuple = ()) -> DatasetConfig:
@@ -138,6 +200,8 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     other_sections : tuple of str
         Top-level keys that the caller validates itself (an experiment's scenarios).
     """
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"load_dataset_config: path must be a str or Path, got {type(path).__name__}")
     path = Path(path)
     data = load_toml(path)
     root = Section(data, path)
@@ -157,7 +221,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
         # Say which config led to the broken scene file, and keep the scene's own file and key.
         raise root.error("scene", str(exc)) from None
     seed = root.integer("seed", 0, min=0, max=2**63 - 1)
-    frames = root.integer("frames", min=1, max=10**9) if root.has("frames") else None
+    frames = root.integer("frames", min=1, max=MAX_FRAMES) if root.has("frames") else None
     fpp = root.integer("frames_per_pose", 1, min=1, max=10000)
     shard = root.integer("shard_size", max(fpp, 8), min=1, max=100000)
     if shard % fpp:
@@ -196,7 +260,10 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
         for i, pid in enumerate(codebook.ids):
             check_resolvable(codebook[pid], cam.row_time_s, cam.exposure_s, codebook.path, f"profile[{i}].frequency_hz")
 
-    scene = scene.replace(camera=cam, sensor=sensor, render=render, leds=leds)
+    try:
+        scene = scene.replace(camera=cam, sensor=sensor, render=render, leds=leds)
+    except VlpSimError as exc:
+        raise root.error("camera" if root.has("camera") else "render", str(exc)) from None
 
     ps = root.section("pose")
     mode = ps.string("mode", "random", choices=["random", "grid", "list"])
@@ -251,7 +318,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
                              f"got {frames} (leave it out)")
         frames = len(listed) * fpp
     elif frames is None:
-        frames = root.integer("frames", min=1, max=10**9)  # raises, with a did-you-mean
+        frames = root.integer("frames", min=1, max=MAX_FRAMES)  # raises, with a did-you-mean
     if frames <= 0:
         raise root.error("frames", "expected at least one frame")
 
@@ -268,5 +335,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
 
     root.mark_read(*other_sections)
     root.finish()
-    return DatasetConfig(name, path, scene, seed, frames, fpp, shard, write_exr, poses, exposure, codebook, assign,
-                         perturb, scheduler, workers, data)
+    cfg = DatasetConfig(name, path, scene, seed, frames, fpp, shard, write_exr, poses, exposure, codebook, assign,
+                        perturb, scheduler, workers, data)
+    check_dataset_physics(cfg)
+    return cfg

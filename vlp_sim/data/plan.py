@@ -19,7 +19,7 @@ from ..io import exr_bytes, json_bytes, png_bytes
 from ..seeds import plan_rng
 from ..sim.camera import Camera, Pose
 from ..sim.frame import FrameRenderer
-from .config import DatasetConfig
+from .config import PERTURB_TRUNCATION, DatasetConfig
 
 __all__ = ["PoseSpec", "pose_spec", "frame_exposure", "render_shard_frames", "run_dataset_shard", "table_rows",
            "FRAME_COLUMNS", "LED_COLUMNS"]
@@ -67,10 +67,13 @@ def pose_spec(cfg: DatasetConfig, pose_index: int) -> PoseSpec:
     pt = cfg.perturb
     cam = scene.camera
     # Always draw the perturbations so that switching one on does not reshuffle the others.
-    d_led = rng.standard_normal((len(leds), 3)) * pt.led_position_m
-    d_tilt = rng.standard_normal(2) * pt.tilt_deg
-    d_f = rng.standard_normal() * pt.focal_rel
-    d_pp = rng.standard_normal(2) * pt.principal_point_px
+    # Truncated at PERTURB_TRUNCATION sigma: check_dataset_physics guarantees the rig
+    # stays physical up to there (a draw beyond it has probability 6e-7).
+    k = PERTURB_TRUNCATION
+    d_led = np.clip(rng.standard_normal((len(leds), 3)), -k, k) * pt.led_position_m
+    d_tilt = np.clip(rng.standard_normal(2), -k, k) * pt.tilt_deg
+    d_f = float(np.clip(rng.standard_normal(), -k, k)) * pt.focal_rel
+    d_pp = np.clip(rng.standard_normal(2), -k, k) * pt.principal_point_px
     if pt.led_position_m:
         leds = tuple(dataclasses.replace(led, position_m=np.asarray(led.position_m) + d) for led, d in zip(leds, d_led))
     if pt.tilt_deg:

@@ -10,13 +10,14 @@ Mitsuba side lives in :mod:`vlp_sim.sim.mitsuba_scene`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..config import Section, load_toml
-from ..errors import VlpSimError
+from ..errors import ConfigError, VlpSimError
 from .camera import Camera, Pose
 from .led import Codebook, LedProfile, check_resolvable, load_codebook
 from .sensor import SensorParams, load_sensor
@@ -117,6 +118,22 @@ class Scene:
     path: Path | None = None
     assumed: tuple = ()
 
+    def __post_init__(self):
+        # Every path that builds a scene (a file, an override, Scene.replace in the
+        # API) goes through here: types and the size caps that bound the work.
+        for name, typ in (("room", Room), ("camera", Camera), ("sensor", SensorParams),
+                          ("render", RenderSettings), ("default_pose", Pose)):
+            if not isinstance(getattr(self, name), typ):
+                raise TypeError(f"Scene.{name} must be a {typ.__name__}, got {type(getattr(self, name)).__name__}")
+        if isinstance(self.leds, list):
+            object.__setattr__(self, "leds", tuple(self.leds))
+        if not isinstance(self.leds, tuple) or not self.leds or not all(isinstance(x, Led) for x in self.leds):
+            raise TypeError("Scene.leds must be a non-empty tuple of Led")
+        if len(self.leds) > MAX_LEDS:
+            raise VlpSimError(f"scene {self.name}: {len(self.leds)} luminaires, more than the {MAX_LEDS} "
+                              "vlp_sim renders")
+        check_work_limits(self.camera, self.render, f"scene {self.name}")
+
     def led(self, led_id: int) -> Led:
         for led in self.leds:
             if led.id == led_id:
@@ -143,11 +160,152 @@ class Scene:
                               f"(floor to the lowest LED)")
 
 
-# -- loading -------------------------------------------------------------------
+# -- limits (docs/design.md section 12) -----------------------------------------
 
 #: Largest sensor a scene may describe (pixels): a 64 MP frame of float32 bases
 #: already needs ~0.25 GB per luminaire in view.
 MAX_PIXELS = 64_000_000
+#: Most luminaires in one scene.
+MAX_LEDS = 10_000
+#: Most Monte Carlo samples of one render pass (pixels x samples per pixel):
+#: Mitsuba 3 refuses a wavefront above 2**32; a pass of this size takes minutes.
+MAX_SAMPLES_PER_PASS = 1 << 32
+#: float64 resolution of the frame's times, as a fraction of the shorter of the
+#: row time and the exposure: 1e-6 keeps the error of a line's on-fraction under
+#: ~2e-6, below half a code of a 16-bit ADC.
+TIME_RESOLUTION_FRACTION = 1e-6
+#: Least mean signal of a fully-on LED pixel, in ADC codes (and 3 sigma above
+#: its shot and read noise): below it the frame shows no LED.
+MIN_LED_SIGNAL_CODES = 2.0
+#: Most mean electrons per pixel the sensor model draws (NumPy's Poisson sampler
+#: refuses means above ~9e18; no real sensor holds a millionth of this).
+MAX_PIXEL_ELECTRONS = 1e15
+
+
+def check_work_limits(camera: Camera, render: RenderSettings, where: str) -> None:
+    """Raise :class:`VlpSimError` when a frame would exceed :data:`MAX_PIXELS` or :data:`MAX_SAMPLES_PER_PASS`."""
+    W, H = camera.width, camera.height
+    if not (isinstance(W, (int, np.integer)) and isinstance(H, (int, np.integer)) and W >= 1 and H >= 1):
+        raise VlpSimError(f"{where}: camera width and height must be positive integers, got {W!r} x {H!r}")
+    if W * H > MAX_PIXELS:
+        raise VlpSimError(f"{where}: camera {W} x {H} = {W * H / 1e6:.1f} MP is larger than the "
+                          f"{MAX_PIXELS / 1e6:g} MP that vlp_sim renders")
+    s = -(-W // render.background_scale) * -(-H // render.background_scale) * render.spp_background
+    if s > MAX_SAMPLES_PER_PASS:
+        raise VlpSimError(f"{where}: the background pass would take {s:.3g} samples (render.spp_background x "
+                          f"pixels / background_scale^2), more than the {MAX_SAMPLES_PER_PASS:.3g} of one "
+                          "Mitsuba pass")
+    s = W * H * render.spp_led
+    if s > MAX_SAMPLES_PER_PASS:
+        raise VlpSimError(f"{where}: an LED window as large as the {W} x {H} frame would take {s:.3g} samples "
+                          f"(render.spp_led x pixels), more than the {MAX_SAMPLES_PER_PASS:.3g} of one Mitsuba pass")
+
+
+def max_frame_start_s(camera: Camera, exposure_s: float) -> float:
+    """Largest ``|frame_start_s|`` (s) whose float64 times keep :data:`TIME_RESOLUTION_FRACTION`."""
+    limit = TIME_RESOLUTION_FRACTION * min(camera.row_time_s, exposure_s)
+    # spacing(t) <= t * 2**-52: times up to limit * 2**52 are resolved to `limit`.
+    span = camera.n_lines * camera.row_time_s + exposure_s
+    return max(0.0, limit * 2.0 ** 52 - span)
+
+
+def check_time_precision(camera: Camera, exposure_s: float, err) -> None:
+    """Refuse a ``frame_start_s`` so large that float64 times lose the PWM phase.
+
+    Line r starts at ``frame_start_s + r * row_time_s``; near t = 1e12 s float64
+    resolves only ~1e-4 s, five row times, and every line would get the same
+    on-fraction. ``err(message)`` builds the exception (a ConfigError naming the key).
+    """
+    t_end = abs(camera.frame_start_s) + camera.n_lines * camera.row_time_s + exposure_s
+    res = float(np.spacing(t_end))
+    limit = TIME_RESOLUTION_FRACTION * min(camera.row_time_s, exposure_s)
+    if res > limit:
+        raise err(f"{camera.frame_start_s:g} s: float64 resolves times near {t_end:.6g} s only to {res:.3g} s, "
+                  f"coarser than {TIME_RESOLUTION_FRACTION:g} of the row time / exposure ({limit:.3g} s), so the "
+                  f"PWM phase would be lost; give times relative to the frame (|frame_start_s| <= "
+                  f"{max_frame_start_s(camera, exposure_s):.4g} s)")
+
+
+def led_peak_fraction(profile: LedProfile, exposure_s: float) -> float:
+    """Largest on-fraction of one line's exposure that ``profile`` can give (0-1]."""
+    longest_on = max(b - a for a, b in profile.intervals) * profile.period_s
+    return min(1.0, longest_on / exposure_s)
+
+
+def check_signal(leds, profiles, sensor: SensorParams, exposures: tuple, ambient_radiance: float, err) -> None:
+    """Refuse a sensor and exposure that leave an LED black, or that overflow the noise model.
+
+    A fully-on pixel of LED k holds ``radiance_k x electrons_per_unit(T) x peak
+    on-fraction`` electrons at exposure T. At the shortest exposure it must give
+    at least :data:`MIN_LED_SIGNAL_CODES` codes and stand 3 sigma above its shot
+    and read noise (otherwise the labels would call a black image "visible"); at
+    the longest it must stay under :data:`MAX_PIXEL_ELECTRONS`. ``profiles`` are
+    every drive an LED may carry (a dataset may draw IDs from a codebook).
+    ``err(message)`` builds the exception.
+    """
+    t_lo, t_hi = exposures
+    frac = min(led_peak_fraction(p, t_lo) for p in profiles)
+    for led in leds:
+        e = led.radiance * sensor.electrons_per_unit(t_lo) * frac
+        codes = sensor.max_code * min(1.0, e / sensor.full_well_e) ** (1.0 / sensor.gamma)
+        noise = math.sqrt(e + sensor.read_noise_e ** 2) if sensor.shot_noise else sensor.read_noise_e
+        if codes < MIN_LED_SIGNAL_CODES or e < 3.0 * noise:
+            raise err(f"LED {led.id} would give {e:.3g} e- ({codes:.3g} ADC codes, noise {noise:.3g} e-) at the "
+                      f"shortest exposure {t_lo:g} s: every frame would show it black (need >= "
+                      f"{MIN_LED_SIGNAL_CODES:g} codes and 3 sigma); raise the exposure, reference_fill or the "
+                      "LED's radiance, or lower full_well_e or reference_radiance")
+    peak = (max(led.radiance for led in leds) + ambient_radiance) * sensor.electrons_per_unit(t_hi)
+    if not peak <= MAX_PIXEL_ELECTRONS:
+        raise err(f"the brightest pixel would hold {peak:.3g} e- at exposure {t_hi:g} s, more than the "
+                  f"{MAX_PIXEL_ELECTRONS:g} the sensor model draws; lower reference_fill, the exposure or the radiance "
+                  "(or raise reference_radiance)")
+
+
+def check_leds_in_room(room: Room, leds, err, spread_m: float = 0.0, camera_top_m: float | None = None) -> None:
+    """Every LED fits inside ``room`` below its ceiling, also when moved by ``spread_m`` on each axis.
+
+    ``spread_m`` is the largest perturbation a pose may draw (a dataset's
+    ``perturb.led_position_m`` times :data:`vlp_sim.data.config.PERTURB_TRUNCATION`);
+    ``camera_top_m`` the highest camera position, which every LED must stay above.
+    """
+    for led in leds:
+        x, y, z = (float(v) for v in led.position_m)
+        d, m = led.diameter_m, spread_m
+        if not (-room.half_x + d / 2 + m <= x <= room.half_x - d / 2 - m
+                and -room.half_y + d / 2 + m <= y <= room.half_y - d / 2 - m):
+            extra = f" when moved by up to {m:g} m per axis" if m else ""
+            raise err(f"LED {led.id} at ({x:g}, {y:g}) m with diameter {d:g} m does not fit inside the room "
+                      f"(|x| <= {room.half_x:g}, |y| <= {room.half_y:g} m){extra}")
+        if not (m < z < room.height - m):
+            extra = f" also when moved by up to {m:g} m" if m else ""
+            raise err(f"LED {led.id} at z={z:g} m must lie below the ceiling (room height {room.height:g} m) "
+                      f"and above the floor{extra}")
+        if camera_top_m is not None and not z - m > camera_top_m:
+            raise err(f"LED {led.id} at z={z:g} m{f' (moved by up to {m:g} m)' if m else ''} is not above the "
+                      f"highest camera position z={camera_top_m:g} m: an upward-looking camera would not see it")
+
+
+def check_scene(scene: "Scene", err, exposures: tuple | None = None, profiles=None,
+                led_spread_m: float = 0.0, camera_top_m: float | None = None) -> None:
+    """The physical checks every scene passes, from a file or built from overrides.
+
+    LEDs inside the room (after a perturbation of up to ``led_spread_m``) and
+    above every camera position, sizes within :data:`MAX_PIXELS` and
+    :data:`MAX_SAMPLES_PER_PASS`, frame times within float64's resolution
+    (:func:`check_time_precision`) and a sensor that shows the LEDs without
+    overflowing (:func:`check_signal`) at every exposure in ``exposures``
+    (default the camera's). ``err(key, message)`` builds the exception naming
+    the config key.
+    """
+    exposures = exposures or (scene.camera.exposure_s, scene.camera.exposure_s)
+    check_work_limits(scene.camera, scene.render, f"scene {scene.name}")
+    check_leds_in_room(scene.room, scene.leds, lambda m: err("leds", m), led_spread_m, camera_top_m)
+    check_time_precision(scene.camera, exposures[0], lambda m: err("camera.frame_start_s", m))
+    check_signal(scene.leds, profiles or [led.profile for led in scene.leds], scene.sensor, exposures,
+                 scene.ambient_radiance, lambda m: err("sensor", m))
+
+
+# -- loading -------------------------------------------------------------------
 
 
 def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
@@ -198,7 +356,9 @@ def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
                           max=1.0)
     frame_start = sec.number("frame_start_s", base.frame_start_s if base else 0.0)
     axis = sec.string("rolling_axis", base.rolling_axis if base else "rows", choices=["rows", "columns"])
-    return Camera(W, H, fpx, fpx, cx, cy, np.array(dist), exposure, row_time, frame_start, axis)
+    cam = Camera(W, H, fpx, fpx, cx, cy, np.array(dist), exposure, row_time, frame_start, axis)
+    check_time_precision(cam, exposure, lambda m: sec.error("frame_start_s", m))
+    return cam
 
 
 def parse_render(sec: Section, base: RenderSettings | None = None) -> RenderSettings:
@@ -237,14 +397,7 @@ def parse_room(sec: Section) -> Room:
 
 def check_led_in_room(room: Room, led: Led, sec: Section, key: str = "position_m") -> None:
     """Raise a :class:`ConfigError` at ``sec.key`` unless ``led`` fits inside ``room`` below its ceiling."""
-    x, y, z = (float(v) for v in led.position_m)
-    d = led.diameter_m
-    if not (-room.half_x + d / 2 <= x <= room.half_x - d / 2 and -room.half_y + d / 2 <= y <= room.half_y - d / 2):
-        raise sec.error(key, f"LED {led.id} at ({x:g}, {y:g}) m with diameter {d:g} m does not fit "
-                        f"inside the room (|x| <= {room.half_x:g}, |y| <= {room.half_y:g} m)")
-    if not (0.0 < z < room.height):
-        raise sec.error(key, f"LED {led.id} at z={z:g} m must lie below the ceiling "
-                        f"(room height {room.height:g} m) and above the floor")
+    check_leds_in_room(room, [led], lambda m: sec.error(key, m))
 
 
 _REQUIRED = Section.REQUIRED
@@ -269,6 +422,9 @@ def load_scene(path: str | Path) -> Scene:
     """
     from ..resources import is_name, shipped
 
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"load_scene: path must be a str or Path (a scene file or a shipped scene's name), "
+                        f"got {type(path).__name__}")
     if isinstance(path, str) and is_name(path, "scenes"):
         path = shipped("scenes", path)
     path = Path(path)
@@ -329,4 +485,9 @@ def load_scene(path: str | Path) -> Scene:
     sensor = load_sensor(root.section("sensor", optional=True))
     render = parse_render(root.section("render", optional=True))
     root.finish()
-    return Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed))
+    try:
+        scene = Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed))
+    except VlpSimError as exc:
+        raise ConfigError(path, "camera", str(exc)) from None
+    check_scene(scene, lambda key, m: ConfigError(path, key, m))
+    return scene

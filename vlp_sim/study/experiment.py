@@ -21,7 +21,6 @@ import csv
 import dataclasses
 import hashlib
 import io
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,12 +29,13 @@ import numpy as np
 
 from .. import backend
 from ..config import Section, load_toml
-from ..data.config import DatasetConfig, Perturbation, load_dataset_config, parse_perturbation
+from ..data.config import DatasetConfig, Perturbation, check_dataset_physics, load_dataset_config, parse_perturbation
+from ..errors import ConfigError, VlpSimError
 from ..data.plan import pose_spec, render_shard_frames
 from ..data.shards import execute_shards, shard_manifest_path
-from ..io import atomic_write_bytes, json_bytes
+from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, read_json, sha256_file
 from ..sim.sensor import load_sensor
-from ..vlp.locate import default_model_path, load_model, locate_detailed
+from ..vlp.locate import load_model, locate_detailed
 from ..vlp.solver import solve_pose
 from .plots import experiment_figures, sweep_figures
 from .sweeps import load_sweep, sweep_dataset, sweep_poses
@@ -75,7 +75,7 @@ class ScenarioRun:
     def resolved(self) -> dict:
         model_hash = None
         if self.model and Path(self.model).exists():
-            model_hash = hashlib.sha256(Path(self.model).read_bytes()).hexdigest()
+            model_hash = sha256_file(self.model, MAX_MODEL_BYTES, "model")[0]
         return {"scenario": self.name, "dataset": self.dataset.resolved(), "solvers": list(self.solvers),
                 "model": self.model, "model_sha256": model_hash}
 
@@ -95,6 +95,8 @@ class Experiment:
 
 def load_experiment(path: str | Path) -> Experiment:
     """Load and validate an experiment config (``kind = "experiment"``)."""
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"load_experiment: path must be a str or Path, got {type(path).__name__}")
     path = Path(path)
     base = load_dataset_config(path, kind="experiment",
                                other_sections=("scenarios", "solvers", "model", "budget", "sweep"))
@@ -108,15 +110,7 @@ def load_experiment(path: str | Path) -> Experiment:
             close = difflib.get_close_matches(s, SOLVERS, n=1)
             raise root.error("solvers", f"unknown solver {s!r}" + (f" (did you mean '{close[0]}'?)" if close else
                                                                  f"; known: {', '.join(SOLVERS)}"))
-    model = root.string("model", "") or None
-    if model:
-        p = Path(model)
-        p = p if p.is_absolute() else (path.parent / p).resolve()
-        if not p.is_file():
-            raise root.error("model", f"file not found: {p}")
-        model = str(p)
-    else:
-        model = str(default_model_path(base.scene))
+    model = _experiment_model(root, base)
     budget = root.boolean("budget", True)
     scen_secs = root.sections("scenarios", optional=True)
     scenarios = []
@@ -134,12 +128,57 @@ def load_experiment(path: str | Path) -> Experiment:
         sec.finish()
         scene = base.scene.replace(sensor=sensor)
         ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
+        # A scenario's overrides meet the same physical checks as the base config's.
+        check_dataset_physics(ds, lambda key, m, _s=sec: ConfigError(path, _scenario_key(_s, key), m))
         scenarios.append(ScenarioRun(name, ds, tuple(solvers), model, desc))
     sweep = root.data.get("sweep")
     if sweep is not None:
         sweep = load_sweep(Section(sweep, path, "sweep"), base)
         scenarios = [dataclasses.replace(s, dataset=sweep_dataset(s.dataset, sweep)) for s in scenarios]
+        for s in scenarios:
+            check_dataset_physics(s.dataset, lambda key, m: ConfigError(path, "sweep", f"{key}: {m}"))
     return Experiment(base.name, path, tuple(scenarios), budget, sweep, root.string("description", ""))
+
+
+def _scenario_key(sec: Section, key: str) -> str:
+    # perturb/sensor keys belong to the scenario's tables; others to the base config.
+    return sec.key(key) if key.split(".")[0] in ("perturb", "sensor") else key
+
+
+def _experiment_model(root: Section, base: DatasetConfig) -> str:
+    """The LED-ID model of an experiment: ``model`` (a name or path), or the one for the codebook in use.
+
+    The codebook in use is the config's ``[leds] codebook`` when IDs are drawn
+    from it, else the scene's. A model whose classes do not cover every ID the
+    frames may carry is refused: it could never identify those LEDs, and the
+    experiment would report a meaningless ID accuracy.
+    """
+    from ..resources import shipped
+    from ..vlp.classifier import LedIdClassifier
+
+    cb = base.codebook if base.assign == "random" else base.scene.codebook
+    ids = sorted(cb.ids) if base.assign == "random" else sorted(led.id for led in base.scene.leds)
+    if root.has("model") and root.raw("model"):
+        path = root.resource("model", "models")
+        key = "model"
+    else:
+        try:
+            path = shipped("models", cb.name)
+        except VlpSimError:
+            raise root.error("model", f"no shipped LED-ID model for codebook {cb.name!r} (the codebook in use); "
+                             "train one with `vlp-sim train` and name it here") from None
+        key = "leds.codebook" if base.assign == "random" else "scene"
+    try:
+        clf = LedIdClassifier.load(path)
+    except VlpSimError as exc:
+        raise root.error("model", str(exc)) from None
+    known = {int(c) for c in clf.classes_}
+    missing = [i for i in ids if i not in known]
+    if missing:
+        raise root.error(key, f"model {path.name} knows LED IDs {sorted(known)}, but the frames carry IDs {ids} "
+                         f"(codebook {cb.name}): {missing} could never be identified; give a model trained on "
+                         "this codebook (`model = ...`)")
+    return str(path)
 
 
 # -- running ---------------------------------------------------------------------------
@@ -216,8 +255,7 @@ def _ids_correct(res, labels) -> bool:
 def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None, scheduler: str | None = None,
                    plots: bool = True) -> dict:
     """Run (or resume) every scenario, then write fixes, summary and figures; return the summary."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_folder(out, "--out")
     timings = {}
     for run in exp.scenarios:
         timings[run.name] = execute_shards(run, out / "scenarios" / run.name, run_experiment_shard, "experiment",
@@ -227,7 +265,7 @@ def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None,
     for run in exp.scenarios:
         d = out / "scenarios" / run.name
         for s in range(run.n_shards):
-            rows += json.loads(shard_manifest_path(d, s).read_text())["rows"]
+            rows += read_json(shard_manifest_path(d, s), what="shard manifest")["rows"]
     atomic_write_bytes(out / "fixes.csv", _rows_csv(rows))
     summary = summarize(exp, rows)
     if exp.sweep is not None:

@@ -25,7 +25,6 @@ Training on datasets and evaluation reports live in :mod:`vlp_sim.study.led_id`.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import warnings
 from pathlib import Path
@@ -33,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import VlpSimError
-from ..io import atomic_write_bytes, json_bytes
+from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, parse_json, read_bytes_limited
 from .features import feature_names, observation_features
 
 __all__ = ["LedIdClassifier", "MODEL_FORMAT", "MODEL_SCHEMA", "MODELS"]
@@ -43,7 +42,6 @@ MODEL_FORMAT = "vlp_sim.led_id_model"
 #: Version of the model file layout.
 MODEL_SCHEMA = 1
 MODELS = ("lda", "svm")
-_MAX_MODEL_BYTES = 32 * 1024 * 1024
 
 
 def _softmax(s: np.ndarray) -> np.ndarray:
@@ -418,19 +416,18 @@ class LedIdClassifier:
             schema, a payload whose SHA-256 differs (edited or damaged), or fields of
             the wrong type, shape or value.
         """
+        if not isinstance(path, (str, Path)):
+            raise TypeError(f"LedIdClassifier.load: path must be a str or Path, got {type(path).__name__}")
         p = Path(path)
         where = f"model {p}"
         try:
-            size = p.stat().st_size
-            if size > _MAX_MODEL_BYTES:
-                raise VlpSimError(f"{where}: {size} bytes is too large for an LED-ID model")
-            raw = p.read_bytes()
-        except FileNotFoundError:
-            raise VlpSimError(f"{where}: file not found") from None
-        except IsADirectoryError:
-            raise VlpSimError(f"{where}: is a folder, not a model file") from None
-        except OSError as exc:
-            raise VlpSimError(f"{where}: cannot be read ({exc})") from None
+            # A regular file of at most MAX_MODEL_BYTES, read without blocking: a
+            # device (/dev/zero), a FIFO or a symlink to them is refused unread.
+            raw = read_bytes_limited(p, MAX_MODEL_BYTES, "model file")
+        except VlpSimError as exc:
+            raise VlpSimError(f"model {exc}") from None
+        if not raw.strip():
+            raise VlpSimError(f"{where}: empty file, not a vlp_sim JSON model")
         head = raw.lstrip()[:1]
         if raw[:1] == b"\x80" or (head != b"{" and raw.rstrip()[-1:] == b"."):
             # Protocol 2+ pickles start with PROTO (0x80); older ones end with STOP ('.').
@@ -440,13 +437,12 @@ class LedIdClassifier:
             raise VlpSimError(f"{where}: a binary archive (zip/npy/gzip, e.g. joblib), not a vlp_sim JSON model")
         if head != b"{":
             raise VlpSimError(f"{where}: not a vlp_sim JSON model (it does not start with '{{')")
-
-        def _no_const(c):
-            raise ValueError(f"non-finite number {c}")
         try:
-            doc = json.loads(raw.decode("utf-8"), parse_constant=_no_const)
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise VlpSimError(f"{where}: not a vlp_sim JSON model ({str(exc).splitlines()[0][:120]})") from None
+            # Refuses NaN, Infinity, 1e999 and nesting deeper than MAX_JSON_DEPTH.
+            doc = parse_json(raw, where)
+        except VlpSimError as exc:
+            raise VlpSimError(f"{str(exc).replace(where + ': not valid JSON', where + ': not a vlp_sim JSON model')}"
+                              ) from None
         if not isinstance(doc, dict) or doc.get("format") != MODEL_FORMAT:
             raise VlpSimError(f"{where}: not a vlp_sim LED-ID model (format is not {MODEL_FORMAT!r})")
         if doc.get("schema") != MODEL_SCHEMA:
