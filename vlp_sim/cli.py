@@ -69,11 +69,27 @@ def named_file(text: str, kind: str, what: str) -> Path:
 
 
 def out_dir(text: str) -> Path:
-    """An output folder: created later; must not be an existing file."""
+    """An output folder: created later; must not be an existing file nor lie under one."""
     p = Path(text)
     if p.exists() and not p.is_dir():
         raise VlpSimError(f"--out: {text} exists and is not a folder")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise VlpSimError(f"--out: {text} lies under {parent}, which is not a folder")
+            break
     return p
+
+
+def seconds(text: str) -> float:
+    """argparse type: a time limit in seconds, in (0, 3600]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not 0.0 < v <= 3600.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 3600] s, got {text}")
+    return v
 
 
 def positive_int(text: str) -> int:
@@ -112,6 +128,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="local worker processes (default: the config's run.workers, else 1)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="Dask scheduler to run on (default: the config's run.scheduler, else local)")
+    p.add_argument("--scheduler-timeout", type=seconds, metavar="SECONDS",
+                   help="limit on reaching the scheduler: connection, handshake and first worker, each "
+                        "(s, in (0, 3600]; default 30)")
 
 
 # -- commands -------------------------------------------------------------------
@@ -166,12 +185,23 @@ def cmd_locate(args) -> int:
     return 0 if fix.ok else 1
 
 
+def _scheduler(args, configured: str | None) -> str | None:
+    """The scheduler address to use (option, else config), checked before any work starts."""
+    from .data.executor import parse_scheduler_address
+
+    addr = args.scheduler if args.scheduler is not None else configured
+    if addr:
+        parse_scheduler_address(addr)
+    return addr
+
+
 def cmd_dataset(args) -> int:
     from .data.config import load_dataset_config
     from .data.export import generate_dataset
 
     cfg = load_dataset_config(named_file(args.config, "experiments", "CONFIG"))
-    card = generate_dataset(cfg, out_dir(args.out), args.workers, args.scheduler)
+    card = generate_dataset(cfg, out_dir(args.out), args.workers, _scheduler(args, cfg.scheduler),
+                            scheduler_timeout_s=args.scheduler_timeout)
     c = card["counts"]
     print(f"dataset {cfg.name}: {c['frames']} frames, {c['led_observations']} LED observations -> {args.out}",
           file=sys.stderr)
@@ -240,7 +270,9 @@ def cmd_experiment(args) -> int:
     from .study.experiment import load_experiment, run_experiment, summary_markdown
 
     exp = load_experiment(named_file(args.config, "experiments", "CONFIG"))
-    summary = run_experiment(exp, out_dir(args.out), args.workers, args.scheduler)
+    sched = _scheduler(args, exp.scenarios[0].dataset.scheduler if exp.scenarios else None)
+    summary = run_experiment(exp, out_dir(args.out), args.workers, sched,
+                             scheduler_timeout_s=args.scheduler_timeout)
     print(summary_markdown(exp, summary).split("\n## ")[0])
     return 0
 
@@ -338,6 +370,15 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except VlpSimError as exc:
         print(f"vlp-sim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # A system refusal that no check above foresaw (a file vanishing mid-run,
+        # a full disk in a library's own write): still one line, never a traceback.
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"vlp-sim {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"vlp-sim {args.command}: error: out of memory", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"vlp-sim {args.command}: interrupted; files already written are complete", file=sys.stderr)

@@ -330,6 +330,12 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
 
     run = root.section("run", optional=True)
     scheduler = run.string("scheduler", "") or None
+    if scheduler is not None:
+        from .executor import parse_scheduler_address
+        try:
+            parse_scheduler_address(scheduler)
+        except VlpSimError as exc:
+            raise run.error("scheduler", str(exc).removeprefix("--scheduler: ")) from None
     workers = run.integer("workers", 1, min=1, max=256)
     run.finish()
 

@@ -7,14 +7,25 @@ tests, benchmarks and trying ``--scheduler`` on one machine.
 """
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import VlpSimError
 
-__all__ = ["run_tasks", "loopback_cluster", "check_reachable"]
+__all__ = ["run_tasks", "loopback_cluster", "check_reachable", "check_scheduler", "parse_scheduler_address",
+           "process_pool", "SCHEDULER_TIMEOUT_S", "SCHEDULER_USAGE"]
+
+#: Default limit (s) on reaching a Dask scheduler: the TCP connection, its
+#: handshake and the first worker joining each get this long (``--scheduler-timeout``).
+SCHEDULER_TIMEOUT_S = 30.0
+#: How a scheduler address is written.
+SCHEDULER_USAGE = "expected tcp://HOST:PORT (or tls://HOST:PORT) with a port in 1-65535, e.g. tcp://127.0.0.1:8786"
+_END = object()
+
 
 def _set_threads(workers: int) -> None:
     try:
@@ -24,11 +35,80 @@ def _set_threads(workers: int) -> None:
         pass
 
 
-def _pool_init(workers: int) -> None:
+def _watch_parent(parent_pid: int) -> None:
+    """Make this worker process end when its parent does (``kill -9`` of the command included).
+
+    On Linux the kernel sends SIGKILL on the parent's death (``prctl(PR_SET_PDEATHSIG)``);
+    everywhere a daemon thread also checks once a second that the parent is
+    still ours (an orphan is re-parented, so ``getppid()`` changes).
+    """
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass   # the thread below still ends us
+    if os.getppid() != parent_pid:   # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="vlp-sim-parent-watch", daemon=True).start()
+
+
+def _pool_init(workers: int, parent_pid: int | None = None) -> None:
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent handles it and stops the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        _watch_parent(parent_pid)
     _set_threads(workers)
 
 
-def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = None):
+@contextmanager
+def process_pool(workers: int):
+    """A ``ProcessPoolExecutor`` of ``workers`` spawned processes that never outlive this one.
+
+    Each worker watches its parent (:func:`_watch_parent`) and ignores SIGINT; on
+    any exception in the ``with`` block (Ctrl-C, a failed task, the consumer
+    closing a generator) the pending work is cancelled and the workers are
+    terminated at once instead of finishing their current task.
+    """
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    before = set(mp.active_children())
+    # spawn: a forked child would inherit Dr.Jit's LLVM threads in an unknown state.
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=_pool_init, initargs=(workers, os.getpid()))
+    try:
+        yield ex
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        mine = [p for p in mp.active_children() if p not in before]
+        for p in mine:
+            p.terminate()
+        for p in mine:
+            p.join(5.0)
+            if p.is_alive():
+                p.kill()
+        raise
+    else:
+        ex.shutdown(wait=True)
+
+
+def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = None,
+              scheduler_timeout_s: float | None = None):
     """Run ``fn(cfg, task)`` for each task; yield results as they complete.
 
     Parameters
@@ -43,46 +123,106 @@ def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = No
         Local processes (1 = in this process).
     scheduler : str, optional
         Address of a Dask distributed scheduler (``tcp://HOST:PORT``).
+    scheduler_timeout_s : float, optional
+        Limit (s) on connecting, the handshake and the first worker joining
+        (default :data:`SCHEDULER_TIMEOUT_S`).
+
+    Notes
+    -----
+    At most ``2 x workers`` tasks (local) or ``2 x threads`` tasks (Dask, at
+    least 16) are submitted ahead of the results, so a run of a million shards
+    costs no more to start than one of ten.
     """
     if not tasks:
         return
     if scheduler:
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise VlpSimError("--scheduler needs Dask: pip install 'vlp_sim[dask]'") from None
-        check_reachable(scheduler)
-        try:
-            client = Client(scheduler, timeout=20)
-        except (OSError, TimeoutError) as exc:
-            raise VlpSimError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
-        try:
-            futures = [client.submit(fn, cfg, t, key=f"vlp-{cfg.digest()[:12]}-{fn.__name__}-{t}", pure=False)
-                       for t in tasks]
-            for fut in as_completed(futures):
-                yield fut.result()
-                fut.release()
-        finally:
-            client.close()
+        yield from _run_dask(fn, cfg, tasks, scheduler, scheduler_timeout_s or SCHEDULER_TIMEOUT_S)
         return
     if workers <= 1:
         for t in tasks:
             yield fn(cfg, t)
         return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
 
-    # spawn: a forked child would inherit Dr.Jit's LLVM threads in an unknown state.
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=_pool_init, initargs=(workers,)) as ex:
-        pending = {ex.submit(fn, cfg, t) for t in tasks[: 2 * workers]}
-        queue = list(tasks[2 * workers:])
+    with process_pool(workers) as ex:
+        it = iter(tasks)
+        pending = {ex.submit(fn, cfg, t) for t in itertools.islice(it, 2 * workers)}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
-                if queue:
-                    pending.add(ex.submit(fn, cfg, queue.pop(0)))
-                yield f.result()
+                nxt = next(it, _END)
+                if nxt is not _END:
+                    pending.add(ex.submit(fn, cfg, nxt))
+                try:
+                    result = f.result()
+                except BrokenProcessPool:
+                    raise VlpSimError("a worker process died (killed, or out of memory?); run the same command "
+                                      "again to resume") from None
+                yield result
+
+
+def _run_dask(fn, cfg, tasks, scheduler: str, timeout_s: float):
+    try:
+        from distributed import as_completed
+    except ImportError:
+        raise VlpSimError("--scheduler needs Dask: pip install 'vlp_sim[dask]'") from None
+    check_scheduler(scheduler, timeout_s)
+    client = _connect(scheduler, timeout_s)
+    try:
+        try:
+            client.wait_for_workers(1, timeout=timeout_s)
+        except (TimeoutError, OSError):
+            raise VlpSimError(f"no Dask worker joined the scheduler at {scheduler} within {timeout_s:g} s "
+                              "(--scheduler-timeout)") from None
+        window = max(16, 2 * sum(client.nthreads().values()))
+        it = iter(tasks)
+
+        def submit(t):
+            return client.submit(fn, cfg, t, key=f"vlp-{cfg.digest()[:12]}-{fn.__name__}-{t}", pure=False)
+
+        ac = as_completed([submit(t) for t in itertools.islice(it, window)])
+        for fut in ac:
+            nxt = next(it, _END)
+            if nxt is not _END:
+                ac.add(submit(nxt))
+            yield fut.result()
+            fut.release()
+    finally:
+        client.close()
+
+
+def _connect(address: str, timeout_s: float):
+    """A Dask ``Client``, or a one-line error within ``timeout_s`` (+5 s) whatever the peer does.
+
+    distributed's own ``timeout`` covers the TCP connection but not the read of
+    the peer's handshake, which waits forever on a service that accepts and stays
+    silent; :func:`check_scheduler` tests for that first, and the connection is
+    made in a thread given a deadline as well.
+    """
+    import threading
+
+    from distributed import Client
+
+    box: dict = {}
+
+    def target():
+        try:
+            box["client"] = Client(address, timeout=timeout_s, set_as_default=False)
+        except BaseException as exc:  # noqa: BLE001 - reported below, in this thread
+            box["error"] = exc
+
+    t = threading.Thread(target=target, name="vlp-sim-dask-connect", daemon=True)
+    t.start()
+    t.join(timeout_s + 5.0)
+    if t.is_alive():
+        raise VlpSimError(f"the Dask scheduler at {address} did not complete the connection within {timeout_s:g} s "
+                          "(--scheduler-timeout)")
+    if "error" in box:
+        exc = box["error"]
+        msg = " ".join(str(exc).split())[:200]
+        raise VlpSimError(f"cannot connect to the Dask scheduler at {address}: {type(exc).__name__}: {msg}")
+    return box["client"]
 
 
 class loopback_cluster:
@@ -153,15 +293,82 @@ class loopback_cluster:
         return False
 
 
-def check_reachable(address: str) -> None:
-    """Fail fast, in one line, when nothing listens at a ``tcp://HOST:PORT`` address."""
-    import socket
+def parse_scheduler_address(address) -> tuple[str, str, int]:
+    """``(scheme, host, port)`` of a ``tcp://HOST:PORT`` (or ``tls://``) address.
+
+    Raises
+    ------
+    VlpSimError
+        ``--scheduler: expected tcp://HOST:PORT ...`` (:data:`SCHEDULER_USAGE`) for a
+        missing or out-of-range port, another scheme, a path or a missing host.
+    """
     from urllib.parse import urlparse
 
-    u = urlparse(address if "://" in address else f"tcp://{address}")
-    if u.scheme not in ("tcp", "tls") or not u.hostname or not u.port:
-        raise VlpSimError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
+    if not isinstance(address, str) or not address.strip():
+        raise VlpSimError(f"--scheduler: {SCHEDULER_USAGE}; got {address!r}")
+    text = address.strip()
+    u = urlparse(text if "://" in text else f"tcp://{text}")
     try:
-        socket.create_connection((u.hostname, u.port), timeout=5).close()
+        port = u.port
+    except ValueError:
+        port = None
+    if (u.scheme not in ("tcp", "tls") or not u.hostname or port is None or not 1 <= port <= 65535
+            or u.path not in ("", "/") or u.query or u.fragment or u.username or u.password):
+        raise VlpSimError(f"--scheduler: {SCHEDULER_USAGE}; got {address!r}")
+    return u.scheme, u.hostname, port
+
+
+def check_reachable(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> None:
+    """Fail fast, in one line, when the address is malformed or nothing listens there."""
+    import socket
+
+    _scheme, host, port = parse_scheduler_address(address)
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
     except OSError as exc:
-        raise VlpSimError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        raise VlpSimError(f"cannot reach the Dask scheduler at {address}: {exc.strerror or exc}") from None
+
+
+def check_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> None:
+    """Check, within ``timeout_s``, that a Dask scheduler answers at ``address``.
+
+    A Dask server sends its handshake first, framed by an 8-byte length; for
+    ``tcp://`` this connects and waits for that header, so a service that accepts
+    and stays silent (or speaks something else) is refused in one line instead of
+    hanging the run. For ``tls://`` only the TCP connection is tested here (the
+    handshake needs the cluster's certificates); :func:`run_tasks` bounds the rest.
+    """
+    import socket
+    import struct
+
+    if not (isinstance(timeout_s, (int, float)) and 0 < timeout_s <= 3600):
+        raise VlpSimError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout_s!r}")
+    scheme, host, port = parse_scheduler_address(address)
+    deadline = time.monotonic() + timeout_s
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout_s)
+    except OSError as exc:
+        why = "timed out" if isinstance(exc, socket.timeout) else (exc.strerror or str(exc))
+        raise VlpSimError(f"cannot reach the Dask scheduler at {address}: {why} "
+                          f"(within {timeout_s:g} s, --scheduler-timeout)") from None
+    with sock:
+        if scheme != "tcp":
+            return
+        head = b""
+        try:
+            while len(head) < 8:
+                sock.settimeout(max(0.01, deadline - time.monotonic()))
+                b = sock.recv(8 - len(head))
+                if not b:
+                    break
+                head += b
+        except socket.timeout:
+            raise VlpSimError(f"{address} accepted the connection but sent no Dask handshake within {timeout_s:g} s: "
+                              "is it a Dask scheduler? (--scheduler-timeout)") from None
+        except OSError as exc:
+            raise VlpSimError(f"cannot reach the Dask scheduler at {address}: {exc.strerror or exc}") from None
+        if len(head) < 8:
+            raise VlpSimError(f"{address} closed the connection without a Dask handshake: not a Dask scheduler")
+        (n,) = struct.unpack("<Q", head)
+        if not 0 < n < (1 << 20):
+            raise VlpSimError(f"{address} answered, but not with a Dask handshake: not a Dask scheduler")

@@ -23,7 +23,7 @@ from .. import backend
 from ..io import atomic_write_bytes, json_bytes
 from .config import DatasetConfig, load_dataset_config
 from .plan import FRAME_COLUMNS, LED_COLUMNS, run_dataset_shard
-from .shards import DATASET_SCHEMA, execute_shards, load_manifests, sha256_hex
+from .shards import DATASET_SCHEMA, dataset_integrity, execute_shards, load_manifests, sha256_hex
 
 __all__ = ["finalize_dataset", "generate_dataset", "FIELDS"]
 
@@ -87,6 +87,7 @@ def finalize_dataset(out: Path, cfg: DatasetConfig, timing: dict) -> dict:
         "fields": FIELDS,
         "tables": {rel: {"sha256": sha256_hex(data), "size": len(data)} for rel, data in tables.items()},
         "decode": "cv2.imread(path, cv2.IMREAD_UNCHANGED); labels via json; tables via csv (floats in repr form)",
+        "integrity": dataset_integrity(out, cfg.n_shards),
     }
     atomic_write_bytes(out / "card.json", json_bytes(card))
     atomic_write_bytes(out / "timing.json", json_bytes(timing))
@@ -94,7 +95,7 @@ def finalize_dataset(out: Path, cfg: DatasetConfig, timing: dict) -> dict:
 
 
 def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, workers: int | None = None,
-                     scheduler: str | None = None) -> dict:
+                     scheduler: str | None = None, scheduler_timeout_s: float | None = None) -> dict:
     """Generate (or resume) a dataset; return its card.
 
     Parameters
@@ -107,9 +108,27 @@ def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, worker
         Local worker processes (default: the config's ``run.workers``).
     scheduler : str, optional
         Dask scheduler address (default: the config's ``run.scheduler``).
+    scheduler_timeout_s : float, optional
+        Limit (s) on reaching the scheduler (default
+        :data:`vlp_sim.data.executor.SCHEDULER_TIMEOUT_S`).
+
+    Raises
+    ------
+    TypeError
+        ``config`` is not a path or a DatasetConfig, ``out`` not a path, ``workers``
+        not a positive integer.
+    VlpSimError
+        A bad config, an unwritable ``out``, an unreachable scheduler.
     """
+    if not isinstance(config, (str, Path, DatasetConfig)):
+        raise TypeError(f"generate_dataset: config must be a path or a DatasetConfig, got {type(config).__name__}")
+    if not isinstance(out, (str, Path)):
+        raise TypeError(f"generate_dataset: out must be a str or Path, got {type(out).__name__}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise TypeError(f"generate_dataset: workers must be an integer >= 1, got {workers!r}")
     cfg = config if isinstance(config, DatasetConfig) else load_dataset_config(config)
     out = Path(out)
     timing = execute_shards(cfg, out, run_dataset_shard, "dataset", workers or cfg.workers,
-                            scheduler if scheduler is not None else cfg.scheduler)
+                            scheduler if scheduler is not None else cfg.scheduler,
+                            scheduler_timeout_s=scheduler_timeout_s)
     return finalize_dataset(out, cfg, timing)

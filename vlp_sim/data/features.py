@@ -13,6 +13,7 @@ import csv
 import hashlib
 import json
 import math
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import VlpSimError
-from ..io import atomic_write_bytes
+from ..io import MAX_IMAGE_BYTES, MAX_JSON_BYTES, atomic_write_bytes, parse_json, read_bytes_limited, read_image, sha256_file
 from ..vlp.features import observation_features
 
 __all__ = ["FeatureTable", "extract_features"]
@@ -126,8 +127,11 @@ class FeatureTable:
 
     @classmethod
     def load(cls, path: str | Path) -> "FeatureTable":
+        import io
+
+        raw = read_bytes_limited(path, MAX_IMAGE_BYTES, "feature table")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
                 meta = json.loads(str(z["_meta"]))
                 cols = {k[2:]: z[k] for k in z.files if k.startswith("c_")}
         except (OSError, ValueError, KeyError) as exc:
@@ -136,7 +140,7 @@ class FeatureTable:
 
 
 def _file_sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return sha256_file(path, MAX_JSON_BYTES, "source file")[0]
 
 
 def _detector_digest() -> str:
@@ -147,24 +151,26 @@ def _detector_digest() -> str:
 
 
 def _read_csv(path: Path) -> list[dict]:
+    import io
+
+    raw = read_bytes_limited(path, MAX_JSON_BYTES, "label table")
     try:
-        with path.open(newline="") as fh:
-            return list(csv.DictReader(fh))
-    except OSError as exc:
-        raise VlpSimError(f"{path}: cannot be read ({exc})") from None
+        return list(csv.DictReader(io.StringIO(raw.decode("utf-8"), newline="")))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise VlpSimError(f"{path}: damaged label table ({exc})") from None
 
 
 def _load_card(ds: Path) -> tuple[dict, str]:
     if not ds.is_dir():
         raise VlpSimError(f"DATASET: {ds} is not a folder")
     p = ds / "card.json"
+    if not p.exists():
+        raise VlpSimError(f"{p}: missing (not a finished vlp_sim dataset; run `vlp-sim dataset` to resume)")
     try:
-        raw = p.read_bytes()
-        card = json.loads(raw)
-    except FileNotFoundError:
-        raise VlpSimError(f"{p}: missing (not a finished vlp_sim dataset; run `vlp-sim dataset` to resume)") from None
-    except (OSError, ValueError) as exc:
-        raise VlpSimError(f"{p}: not a readable dataset card ({exc})") from None
+        raw = read_bytes_limited(p, MAX_JSON_BYTES, "dataset card")
+        card = parse_json(raw, str(p))
+    except VlpSimError as exc:
+        raise VlpSimError(f"not a readable dataset card: {exc}") from None
     if not isinstance(card, dict) or card.get("kind") != "vlp_sim dataset":
         raise VlpSimError(f"{p}: not a vlp_sim dataset card")
     return card, hashlib.sha256(raw).hexdigest()
@@ -185,14 +191,10 @@ def _card_codebook(card: dict) -> dict:
 
 def _detect_frame(task):
     """Worker: detections of one frame as plain tuples (picklable)."""
-    import cv2
-
     from ..vlp.detection import detect_leds
 
     path, axis = task
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise VlpSimError(f"{path}: cannot be read as an image")
+    img = read_image(path)   # bounded read, pixel count checked before decoding
     return [(o.center_px[0], o.center_px[1], o.area_px, o.bright_stripes, o.duty_ratio, o.stripe_period_rows,
              o.confidence, float(o.touches_border), o.radius_px) for o in detect_leds(img, rolling_axis=axis)]
 
@@ -255,11 +257,22 @@ def extract_features(dataset: str | Path, *, workers: int = 1, cache: bool = Tru
     leds = _read_csv(ds / "labels" / "leds.csv")
     axis = card.get("config", {}).get("scene", {}).get("camera", {}).get("rolling_axis", "rows")
     by_frame: dict[int, list] = {}
-    for r in leds:
-        u0, u1, v0, v1 = (float(r[k]) for k in ("bbox_u0", "bbox_u1", "bbox_v0", "bbox_v1"))
-        by_frame.setdefault(int(r["frame"]), []).append({
-            "u": float(r["u_px"]), "v": float(r["v_px"]), "r": max(0.5 * max(u1 - u0, v1 - v0), 3.0), "row": r})
-    tasks = [(ds / f["file"], axis) for f in frames]
+    try:
+        for r in leds:
+            u0, u1, v0, v1 = (float(r[k]) for k in ("bbox_u0", "bbox_u1", "bbox_v0", "bbox_v1"))
+            by_frame.setdefault(int(r["frame"]), []).append({
+                "u": float(r["u_px"]), "v": float(r["v_px"]), "r": max(0.5 * max(u1 - u0, v1 - v0), 3.0), "row": r})
+        for f in frames:
+            if not re.fullmatch(r"frames/[0-9]+\.png", f["file"]):
+                raise ValueError(f"frame file {f['file']!r} is not frames/NNNNNN.png")
+            int(f["frame"]), int(f["pose_index"]), float(f["z_m"])
+        for r in leds:
+            int(r["slot"]), int(r["led_id"]), bool(int(r["fully_visible"]))
+            float(r["distance_m"]), float(r["depth_m"])
+        tasks = [(ds / f["file"], axis) for f in frames]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise VlpSimError(f"{ds / 'labels'}: damaged label tables ({type(exc).__name__}: {exc}); "
+                          f"`vlp-sim validate {ds}` lists what differs") from None
     for p, _ in tasks:
         if not p.is_file():
             raise VlpSimError(f"{p}: missing frame (dataset incomplete? `vlp-sim validate {ds}`)")
@@ -274,11 +287,10 @@ def extract_features(dataset: str | Path, *, workers: int = 1, cache: bool = Tru
                 results.append(_detect_frame(t))
                 bar.update()
         else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
+            from .executor import process_pool
 
-            # spawn: the parent may hold Dr.Jit threads that a fork would copy half-alive.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            # Spawned workers that watch this process and are stopped on Ctrl-C or an error.
+            with process_pool(workers) as ex:
                 results = []
                 for r in ex.map(_detect_frame, tasks, chunksize=16):
                     results.append(r)
@@ -323,6 +335,6 @@ def extract_features(dataset: str | Path, *, workers: int = 1, cache: bool = Tru
     if cache:
         try:
             table.save(cpath)
-        except OSError as exc:
+        except (OSError, VlpSimError) as exc:
             print(f"note: feature cache not written ({exc})", file=sys.stderr)
     return table

@@ -253,14 +253,41 @@ def _ids_correct(res, labels) -> bool:
 
 
 def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None, scheduler: str | None = None,
-                   plots: bool = True) -> dict:
-    """Run (or resume) every scenario, then write fixes, summary and figures; return the summary."""
-    out = make_folder(out, "--out")
+                   plots: bool = True, scheduler_timeout_s: float | None = None) -> dict:
+    """Run (or resume) every scenario, then write fixes, summary and figures; return the summary.
+
+    Parameters
+    ----------
+    exp : Experiment
+        From :func:`load_experiment`.
+    out : path
+        Output folder (a folder holding a run of the same experiment is resumed).
+    workers : int, optional
+        Local worker processes (default: the config's ``run.workers``).
+    scheduler : str, optional
+        Dask scheduler address (default: the config's ``run.scheduler``).
+    plots : bool
+        Write the figures.
+    scheduler_timeout_s : float, optional
+        Limit (s) on reaching the scheduler (default
+        :data:`vlp_sim.data.executor.SCHEDULER_TIMEOUT_S`).
+    """
+    if not isinstance(exp, Experiment):
+        raise TypeError(f"run_experiment: exp must be an Experiment (from load_experiment), got {type(exp).__name__}")
+    if not isinstance(out, (str, Path)):
+        raise TypeError(f"run_experiment: out must be a str or Path, got {type(out).__name__}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise TypeError(f"run_experiment: workers must be an integer >= 1, got {workers!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise VlpSimError(f"--out: {out} exists and is not a folder")
+    make_folder(out, "--out")
     timings = {}
     for run in exp.scenarios:
         timings[run.name] = execute_shards(run, out / "scenarios" / run.name, run_experiment_shard, "experiment",
                                            workers or run.dataset.workers,
-                                           scheduler if scheduler is not None else run.dataset.scheduler)
+                                           scheduler if scheduler is not None else run.dataset.scheduler,
+                                           scheduler_timeout_s=scheduler_timeout_s)
     rows = []
     for run in exp.scenarios:
         d = out / "scenarios" / run.name
