@@ -1,8 +1,8 @@
-"""Time per fix of the pose solvers (vlp_sim.solver).
+"""Time per fix of the pose solvers (vlp_sim.solver), one at a time and batched.
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_solver.py [--calls N] [--poses P]
+    .venv/bin/python benchmarks/bench_solver.py [--calls N] [--poses P] [--batch B]
 
 Each method is timed on P random poses over the paper's rig (heights 0-1.2 m,
 any yaw), each solved N // P times; the figure is the median wall time of one
@@ -11,6 +11,12 @@ included. ``paper`` and ``exact`` use the rig's two LEDs; ``pnp`` needs three
 or more and uses a four-LED map at 2.0-2.3 m (and a three-LED subset), tilts up
 to 5 deg; ``exact`` on the four-LED map uses level poses. The paper reports 56.28 ms per fix on an i7-7700HQ for its whole
 pipeline, image processing included; these numbers cover the solver only.
+
+Batch: ``solve_exact_batch`` (vlp_sim.vlp.solver_batch) on B rows of the rig's
+two LEDs (noisy centres, 0.3 px), best of 5 runs, against the median
+one-at-a-time ``solve_pose(..., method="exact")`` call of the same run; the
+ratio is the throughput gain (target >= 100x). The batch's fixes are checked
+against the scalar ones on 2000 of the rows (largest deviation printed).
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MAP4 = {1: np.array([-0.40, -0.30, 2.00]), 2: np.array([0.35, -0.25, 2.20]),
         3: np.array([0.30, 0.40, 2.10]), 4: np.array([-0.30, 0.35, 2.30])}
 TARGET_EXACT_US = 50.0
+TARGET_BATCH_RATIO = 100.0
 
 
 def make_inputs(camera, led_map, ids, n, tilt_deg, rng):
@@ -63,6 +70,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=20000, help="calls per method (default 20000)")
     ap.add_argument("--poses", type=int, default=200, help="random poses per method (default 200)")
+    ap.add_argument("--batch", type=int, default=100000, help="rows of the batch solve (default 100000)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
@@ -91,6 +99,39 @@ def main(argv=None):
     verdict = "meets" if results["exact"] <= TARGET_EXACT_US else "MISSES"
     print(f"exact (2 LEDs): {results['exact']:.1f} us per fix, {verdict} the "
           f"{TARGET_EXACT_US:g} us target")
+    batch(camera, rig, args.batch, rng, results["exact"])
+
+
+def batch(camera, rig, n, rng, scalar_us):
+    from vlp_sim.vlp.solver_batch import solve_exact_batch
+
+    P = np.array([rig[1], rig[2]])
+    px = np.empty((n, 2, 2))
+    for k in range(n):
+        x, y = rng.uniform(-0.35, 0.35, 2)
+        pose = Pose.from_degrees(x, y, rng.uniform(0.0, 1.2), rng.uniform(0.0, 360.0))
+        px[k] = camera.project(P, pose)
+    px += rng.normal(0.0, 0.3, px.shape)
+    ids = np.tile(np.array([1, 2]), (n, 1))
+    solve_exact_batch(ids[:100], px[:100], rig, camera)          # warm up
+    runs = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        out = solve_exact_batch(ids, px, rig, camera)
+        runs.append(time.perf_counter() - t0)
+    per = min(runs) / n * 1e6
+    m = min(n, 2000)
+    ref = [solve_pose([(1, tuple(px[k, 0])), (2, tuple(px[k, 1]))], rig, camera, method="exact") for k in range(m)]
+    same_ok = all(f.ok == bool(out.ok[k]) for k, f in enumerate(ref))
+    dp = max((float(np.abs(f.position_m - out.position_m[k]).max()) for k, f in enumerate(ref) if f.ok), default=0.0)
+    dy = max((abs((f.yaw_deg - out.yaw_deg[k] + 180.0) % 360.0 - 180.0) for k, f in enumerate(ref) if f.ok),
+             default=0.0)
+    ratio = scalar_us / per
+    print(f"exact batch ({n} rows): {per:.3f} us per fix (best of 5), {int(out.ok.sum())} ok; "
+          f"one-at-a-time {scalar_us:.1f} us: throughput x{ratio:.0f}, "
+          f"{'meets' if ratio >= TARGET_BATCH_RATIO else 'MISSES'} the x{TARGET_BATCH_RATIO:g} target")
+    print(f"  batch vs one-at-a-time on {m} rows: same status {same_ok}, largest difference "
+          f"{dp:.2e} m in position, {dy:.2e} deg in yaw")
 
 
 if __name__ == "__main__":

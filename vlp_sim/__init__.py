@@ -11,6 +11,8 @@ The package is layered, each layer importing only the ones below it:
 - :mod:`vlp_sim.data`: dataset configs, plans, shards, executors, export,
   validation, feature tables;
 - :mod:`vlp_sim.study`: experiments, sweeps, LED-ID training and reports, plots;
+- :mod:`vlp_sim.api`: argument checks of the entry points below whose modules
+  do not check them;
 - :mod:`vlp_sim.cli`: the ``vlp-sim`` command.
 
 The names below are the public API. Heavier modules (Mitsuba, scikit-learn) load
@@ -25,16 +27,19 @@ except PackageNotFoundError:  # pragma: no cover - running from a tree that was 
 
 from .errors import ConfigError, VlpSimError  # noqa: E402
 from .sim.camera import Camera, Pose  # noqa: E402
-from .sim.led import Codebook, LedProfile, load_codebook  # noqa: E402
+from .sim.led import Codebook, LedProfile  # noqa: E402
 from .sim.scene import Scene, load_scene  # noqa: E402
 
 _LAZY = {
-    "Frame": "sim.frame", "FrameRenderer": "sim.frame", "render_frame": "sim.frame",
+    # render_frame, FrameRenderer, locate, locate_detailed and load_codebook are
+    # those of sim.frame, vlp.locate and sim.led behind an argument check (api.py).
+    "Frame": "sim.frame", "FrameRenderer": "api", "render_frame": "api", "load_codebook": "api",
     "detect_leds": "vlp.detection", "LedObservation": "vlp.detection", "FEATURES_PAPER": "vlp.detection",
     "FEATURES_EXTENDED": "vlp.detection",
     "solve_pose": "vlp.solver", "Fix": "vlp.solver", "project_residual": "vlp.solver",
     "LedIdClassifier": "vlp.classifier",
-    "locate": "vlp.locate", "locate_detailed": "vlp.locate",
+    "solve_pose_batch": "vlp.solver_batch", "solve_exact_batch": "vlp.solver_batch",
+    "locate": "api", "locate_detailed": "api",
     "read_image": "io",
     "generate_dataset": "data.export", "validate_dataset": "data.validate", "load_dataset_config": "data.config",
     "load_experiment": "study.experiment", "run_experiment": "study.experiment",
@@ -49,5 +54,5 @@ def __getattr__(name):
     raise AttributeError(f"module 'vlp_sim' has no attribute {name!r}")
 
 
-__all__ = ["Camera", "Pose", "ConfigError", "VlpSimError", "Codebook", "LedProfile", "load_codebook",
+__all__ = ["Camera", "Pose", "ConfigError", "VlpSimError", "Codebook", "LedProfile",
            "Scene", "load_scene", *_LAZY]

@@ -442,6 +442,8 @@ def read_image(path: str | Path) -> np.ndarray:
     VlpSimError
         Missing, empty, truncated, oversized, non-regular or non-image files.
     """
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"read_image: path must be a str or Path, got {type(path).__name__}")
     p = Path(path)
     data = read_bytes_limited(p, MAX_IMAGE_BYTES, "image")
     if not data:

@@ -132,6 +132,9 @@ class Scene:
         if len(self.leds) > MAX_LEDS:
             raise VlpSimError(f"scene {self.name}: {len(self.leds)} luminaires, more than the {MAX_LEDS} "
                               "vlp_sim renders")
+        check_camera(self.camera, f"scene {self.name}")
+        for led in self.leds:
+            check_led(led, f"scene {self.name}")
         check_work_limits(self.camera, self.render, f"scene {self.name}")
 
     def led(self, led_id: int) -> Led:
@@ -180,6 +183,63 @@ MIN_LED_SIGNAL_CODES = 2.0
 #: Most mean electrons per pixel the sensor model draws (NumPy's Poisson sampler
 #: refuses means above ~9e18; no real sensor holds a millionth of this).
 MAX_PIXEL_ELECTRONS = 1e15
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_camera(camera, where: str = "camera") -> None:
+    """Raise ``TypeError``/:class:`VlpSimError` unless ``camera`` is a usable :class:`Camera`.
+
+    Catches cameras built in code with missing or impossible values (a config's
+    camera has passed :func:`parse_camera`'s bounds already).
+    """
+    if not isinstance(camera, Camera):
+        raise TypeError(f"{where}: camera must be a vlp_sim Camera, got {type(camera).__name__}")
+    for name in ("width", "height"):
+        v = getattr(camera, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise VlpSimError(f"{where}: camera {name} must be a positive integer (px), got {v!r}")
+    for name in ("fx", "fy", "exposure_s", "row_time_s"):
+        v = getattr(camera, name)
+        if not (_finite(v) and v > 0):
+            raise VlpSimError(f"{where}: camera {name} must be a finite number > 0, got {v!r}")
+    for name in ("cx", "cy", "frame_start_s"):
+        if not _finite(getattr(camera, name)):
+            raise VlpSimError(f"{where}: camera {name} must be a finite number, got {getattr(camera, name)!r}")
+    if not np.all(np.isfinite(camera.dist)):
+        raise VlpSimError(f"{where}: camera dist must be finite")
+    if camera.rolling_axis not in ("rows", "columns"):
+        raise VlpSimError(f"{where}: camera rolling_axis must be 'rows' or 'columns', got {camera.rolling_axis!r}")
+
+
+def check_led(led, where: str = "scene") -> None:
+    """Raise ``TypeError``/:class:`VlpSimError` unless ``led`` is a usable :class:`Led` (finite, positive sizes)."""
+    if not isinstance(led, Led):
+        raise TypeError(f"{where}: LEDs must be vlp_sim Led objects, got {type(led).__name__}")
+    p = np.asarray(led.position_m, dtype=float) if _finite_array(led.position_m) else None
+    if p is None or p.shape != (3,):
+        raise VlpSimError(f"{where}: LED {led.id!r} position_m must be three finite numbers (m)")
+    if not (_finite(led.diameter_m) and led.diameter_m > 0):
+        raise VlpSimError(f"{where}: LED {led.id!r} diameter_m must be > 0, got {led.diameter_m!r}")
+    if not (_finite(led.radiance) and 0 < led.radiance <= 1e6):
+        raise VlpSimError(f"{where}: LED {led.id!r} radiance must be in (0, 1e6], got {led.radiance!r}")
+    prof = led.profile
+    if not isinstance(prof, LedProfile):
+        raise TypeError(f"{where}: LED {led.id!r} profile must be a LedProfile, got {type(prof).__name__}")
+    if not (_finite(prof.frequency_hz) and 0 < prof.frequency_hz <= 1e7):
+        raise VlpSimError(f"{where}: LED {led.id!r} frequency_hz must be in (0, 1e7] Hz, got {prof.frequency_hz!r}")
+    if not (_finite(prof.duty) and 0 < prof.duty <= 1):
+        raise VlpSimError(f"{where}: LED {led.id!r} duty must be in (0, 1], got {prof.duty!r}")
+
+
+def _finite_array(v) -> bool:
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return bool(np.all(np.isfinite(a)))
 
 
 def check_work_limits(camera: Camera, render: RenderSettings, where: str) -> None:

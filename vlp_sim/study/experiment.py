@@ -37,6 +37,7 @@ from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, r
 from ..sim.sensor import load_sensor
 from ..vlp.locate import load_model, locate_detailed
 from ..vlp.solver import solve_pose
+from ..vlp.solver_batch import solve_pose_batch
 from .plots import experiment_figures, sweep_figures
 from .sweeps import load_sweep, sweep_dataset, sweep_poses
 
@@ -195,30 +196,45 @@ def _wrap(a: float) -> float:
 
 
 def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
-    """Render and locate one shard of a scenario; return its fix rows (writes nothing)."""
+    """Render and locate one shard of a scenario; return its fix rows (writes nothing).
+
+    Every frame is detected and classified as ``vlp-sim locate`` does; the
+    identified LEDs of all the shard's frames are then solved per solver in one
+    batch (:func:`vlp_sim.vlp.solver_batch.solve_pose_batch`: two-LED exact fixes
+    vectorised, the rest one at a time), so ``t_solve_s`` is the batch's time
+    per fix.
+    """
     ds = run.dataset
     scene = ds.scene  # the nominal scene: what the user's map and calibration say
     model = load_model(run.model, scene)
-    rows = []
+    led_map = scene.led_map()
+    frames = []
     for i, frame in render_shard_frames(ds, shard):
         p = i // ds.frames_per_pose
         spec = pose_spec(ds, p)
-        truth = spec.pose
-        true_ids = sorted(led["id"] for led in frame.labels["leds"] if led["visible"])
         res = locate_detailed(frame.codes, scene, model, method="exact")
+        frames.append((i, p, spec, res, sorted(led["id"] for led in frame.labels["leds"] if led["visible"]),
+                       int(_ids_correct(res, frame.labels))))
+    pairs = [[(x.led_id, x.center_px) for x in res.identified] for _i, _p, _s, res, _t, _c in frames]
+    solved = {}
+    for solver in run.solvers:
+        method = "exact" if solver == "exact+imu" else solver
+        gravity = ([(spec.pose.roll_deg, spec.pose.pitch_deg) for _i, _p, spec, *_ in frames]
+                   if solver == "exact+imu" else None)
+        t0 = time.perf_counter()
+        fixes = solve_pose_batch(pairs, led_map, scene.camera, method=method, gravity=gravity)
+        t_solve = (time.perf_counter() - t0) / max(1, len(fixes))
+        # As locate_detailed says it: a frame without any detection failed for that reason.
+        fixes = [dataclasses.replace(f, reason="no LED detected in the image") if not f.ok and not fr[3].detections
+                 else f for f, fr in zip(fixes, frames)]
+        solved[solver] = (fixes, t_solve)
+    rows = []
+    for k, (i, p, spec, res, true_ids, ids_ok) in enumerate(frames):
+        truth = spec.pose
         base_t = res.t_detect_s + res.t_classify_s
         g = spec.grid_point or (None, None, None, None)
-        pairs = [(x.led_id, x.center_px) for x in res.identified]
-        led_map = scene.led_map()
         for solver in run.solvers:
-            if solver == "exact":
-                fix, t_solve = res.fix, res.t_solve_s
-            else:
-                method = "exact" if solver == "exact+imu" else solver
-                gravity = (truth.roll_deg, truth.pitch_deg) if solver == "exact+imu" else None
-                t0 = time.perf_counter()
-                fix = solve_pose(pairs, led_map, scene.camera, method=method, gravity=gravity)
-                t_solve = time.perf_counter() - t0
+            fix, t_solve = solved[solver][0][k], solved[solver][1]
             row = {"scenario": run.name, "frame": i, "pose_index": p, "grid_ix": g[0], "grid_iy": g[1],
                    "grid_iz": g[2], "repeat": g[3], "true_x_m": truth.position_m[0], "true_y_m": truth.position_m[1],
                    "true_z_m": truth.position_m[2], "true_yaw_deg": truth.yaw_deg % 360.0,
@@ -229,7 +245,7 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
                    "t_detect_s": res.t_detect_s, "t_classify_s": res.t_classify_s, "t_solve_s": t_solve,
                    "t_fix_s": base_t + t_solve}
             # An ID is right when the classifier's label matches the LED detected there.
-            row["ids_correct"] = int(_ids_correct(res, frame.labels))
+            row["ids_correct"] = ids_ok
             if fix.ok:
                 e = np.asarray(fix.position_m) - truth.position_m
                 row.update({"x_m": fix.position_m[0], "y_m": fix.position_m[1], "z_m": fix.position_m[2],

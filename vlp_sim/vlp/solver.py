@@ -25,8 +25,9 @@ normalised image point ``q``, ``L_xy - C_xy = (L_z - C_z) R(phi) q``.
 
 A solver never returns NaN and never raises on bad data: a fix that cannot be
 computed comes back with ``status == "failed"`` and a one-line ``reason``. The
-only exception is an unknown ``method`` string, which is a programming error
-and raises ``ValueError``.
+only exceptions are programming errors: an unknown ``method`` string
+(``ValueError``), a ``led_map`` that is not a mapping or a ``camera`` that is not
+a usable Camera (``TypeError``).
 """
 from __future__ import annotations
 
@@ -39,7 +40,7 @@ import numpy as np
 
 from ..sim.camera import Camera, Pose, tilt_matrix
 
-__all__ = ["Fix", "solve_pose", "project_residual", "METHODS", "MIN_SEPARATION_PX"]
+__all__ = ["Fix", "solve_pose", "project_residual", "check_solver_args", "METHODS", "MIN_SEPARATION_PX"]
 
 #: Accepted values of ``solve_pose(method=...)``.
 METHODS = ("auto", "paper", "exact", "pnp")
@@ -629,7 +630,10 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     Raises
     ------
     ValueError
-        For an unknown ``method`` only (a programming error, not bad data).
+        For an unknown ``method``.
+    TypeError
+        For a ``led_map`` that is not a mapping or a ``camera`` that is not a
+        usable :class:`~vlp_sim.camera.Camera` (programming errors, not bad data).
 
     Notes
     -----
@@ -653,10 +657,28 @@ def solve_pose(observations, led_map: Mapping[Any, Sequence[float]], camera: Cam
     """
     if method not in METHODS:
         raise ValueError(f"unknown solver method {method!r}; expected one of {METHODS}")
+    check_solver_args(led_map, camera, "solve_pose")
     with np.errstate(all="ignore"):
         # Overflow on extreme inputs yields inf/NaN, which the finiteness
         # checks turn into a failed fix; a warning would only be noise.
         return _solve(observations, led_map, camera, method, gravity)
+
+
+def check_solver_args(led_map, camera, who: str) -> None:
+    """Raise ``TypeError`` (naming the argument) unless ``led_map`` is a mapping and ``camera`` a usable Camera.
+
+    These are programming errors, not bad data: a wrong object here would
+    otherwise surface as an AttributeError from deep inside the solver.
+    """
+    if not isinstance(led_map, Mapping):
+        raise TypeError(f"{who}: led_map must be a mapping of LED ID -> (x, y, z) m, got {type(led_map).__name__}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"{who}: camera must be a vlp_sim Camera, got {type(camera).__name__}")
+    vals = (camera.fx, camera.fy, camera.cx, camera.cy)
+    if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+               and math.isfinite(v) for v in vals) or not (camera.fx > 0 and camera.fy > 0):
+        raise TypeError(f"{who}: camera intrinsics must be finite numbers with fx, fy > 0, got "
+                        f"fx={camera.fx!r}, fy={camera.fy!r}, cx={camera.cx!r}, cy={camera.cy!r}")
 
 
 def _solve(observations, led_map, camera, method, gravity) -> Fix:
@@ -762,6 +784,9 @@ def project_residual(fix: Fix, observations, led_map, camera: Camera, per_led: b
     ValueError
         If ``fix`` failed or the observations cannot be parsed.
     """
+    if not isinstance(fix, Fix):
+        raise TypeError(f"project_residual: fix must be a Fix, got {type(fix).__name__}")
+    check_solver_args(led_map, camera, "project_residual")
     if not fix.ok:
         raise ValueError(f"cannot project with a failed fix ({fix.reason})")
     try:
