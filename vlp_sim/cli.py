@@ -136,6 +136,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 # -- commands -------------------------------------------------------------------
 
 def cmd_render(args) -> int:
+    from .io import make_folder
     from .sim.camera import Pose
     from .sim.frame import FrameRenderer
     from .sim.scene import load_scene
@@ -158,6 +159,7 @@ def cmd_render(args) -> int:
     fr = FrameRenderer(scene)
     bases = fr.bases(pose, args.seed)
     frame = fr.frame(bases, args.seed, 0)
+    make_folder(out, "--out")
     paths = frame.save(out, exr=args.exr)
     vis = [led["id"] for led in frame.labels["leds"] if led["visible"]]
     print(f"wrote {', '.join(str(p) for p in paths.values())} (LEDs visible: {vis or 'none'})", file=sys.stderr)

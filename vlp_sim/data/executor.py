@@ -307,11 +307,11 @@ def parse_scheduler_address(address) -> tuple[str, str, int]:
     if not isinstance(address, str) or not address.strip():
         raise VlpSimError(f"--scheduler: {SCHEDULER_USAGE}; got {address!r}")
     text = address.strip()
-    u = urlparse(text if "://" in text else f"tcp://{text}")
     try:
+        u = urlparse(text if "://" in text else f"tcp://{text}")
         port = u.port
-    except ValueError:
-        port = None
+    except ValueError:   # a port out of range, an unclosed IPv6 bracket
+        raise VlpSimError(f"--scheduler: {SCHEDULER_USAGE}; got {address!r}") from None
     if (u.scheme not in ("tcp", "tls") or not u.hostname or port is None or not 1 <= port <= 65535
             or u.path not in ("", "/") or u.query or u.fragment or u.username or u.password):
         raise VlpSimError(f"--scheduler: {SCHEDULER_USAGE}; got {address!r}")

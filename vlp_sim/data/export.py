@@ -23,7 +23,7 @@ from .. import backend
 from ..io import atomic_write_bytes, json_bytes
 from .config import DatasetConfig, load_dataset_config
 from .plan import FRAME_COLUMNS, LED_COLUMNS, run_dataset_shard
-from .shards import DATASET_SCHEMA, dataset_integrity, execute_shards, load_manifests, sha256_hex
+from .shards import DATASET_SCHEMA, dataset_integrity, execute_shards, load_manifests, seal_card, sha256_hex
 
 __all__ = ["finalize_dataset", "generate_dataset", "FIELDS"]
 
@@ -89,7 +89,7 @@ def finalize_dataset(out: Path, cfg: DatasetConfig, timing: dict) -> dict:
         "decode": "cv2.imread(path, cv2.IMREAD_UNCHANGED); labels via json; tables via csv (floats in repr form)",
         "integrity": dataset_integrity(out, cfg.n_shards),
     }
-    atomic_write_bytes(out / "card.json", json_bytes(card))
+    atomic_write_bytes(out / "card.json", json_bytes(seal_card(card)))
     atomic_write_bytes(out / "timing.json", json_bytes(timing))
     return card
 

@@ -23,6 +23,7 @@ from .executor import run_tasks
 
 __all__ = ["DATASET_SCHEMA", "sha256_hex", "shard_manifest_path", "shard_complete", "write_shard", "prepare_output",
            "execute_shards", "load_manifests", "manifest_problems", "manifest_entry_ok", "file_problem", "dataset_integrity",
+           "seal_card",
            "MAX_FILE_BYTES"]
 
 #: Largest file a shard may hold (bytes): frames, labels, EXRs.
@@ -117,6 +118,17 @@ def dataset_integrity(out: Path, n_shards: int) -> dict:
     cfg_sha, cfg_size = sha256_file(out / "config.json", MAX_JSON_BYTES, "config record")
     return {"config.json": {"sha256": cfg_sha, "size": cfg_size},
             "shard_manifests": {"count": n_shards, "sha256": manifests_digest(out, n_shards)}}
+
+
+def seal_card(card: dict) -> dict:
+    """``card`` with ``card_sha256``: the SHA-256 of its canonical JSON without that key.
+
+    ``validate`` recomputes it, so an edited card (a count, a field, the integrity
+    record itself) is caught; like every checksum here it catches edits and
+    damage, not a forger who recomputes it.
+    """
+    body = {k: val for k, val in card.items() if k != "card_sha256"}
+    return {**body, "card_sha256": hashlib.sha256(json_bytes(body)).hexdigest()}
 
 
 def manifests_digest(out: Path, n_shards: int) -> str:

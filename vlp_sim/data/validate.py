@@ -2,7 +2,9 @@
 
 What is checked (docs/design.md section 12):
 
-- ``card.json`` is a vlp_sim dataset card; ``config.json`` matches the card's
+- ``card.json`` is a vlp_sim dataset card whose content hashes to its own
+  ``card_sha256`` and whose bytes are the canonical JSON vlp_sim writes;
+  ``config.json`` matches the card's
   config digest, its content hashes to that digest, and its bytes match the
   SHA-256 the card records;
 - every shard manifest is well formed, of this config and complete; their
@@ -23,9 +25,9 @@ import re
 from pathlib import Path
 
 from ..errors import VlpSimError
-from ..io import MAX_JSON_BYTES, json_bytes, read_json, sha256_file
+from ..io import MAX_JSON_BYTES, json_bytes, read_bytes_limited, read_json, sha256_file
 from .config import MAX_SHARDS
-from .shards import file_problem, manifest_entry_ok, manifest_problems, shard_manifest_path
+from .shards import file_problem, manifest_entry_ok, manifest_problems, seal_card, shard_manifest_path
 
 __all__ = ["validate_dataset", "DERIVED_FILES"]
 
@@ -66,6 +68,14 @@ def validate_dataset(path: str | Path) -> list[str]:
         return problems
     if not isinstance(card, dict) or card.get("kind") != "vlp_sim dataset":
         return problems + [f"{card_path}: not a vlp_sim dataset card"]
+    if seal_card(card).get("card_sha256") != card.get("card_sha256"):
+        problems.append(f"{card_path}: altered (its content does not hash to card_sha256)")
+    else:
+        try:
+            if read_bytes_limited(card_path, MAX_JSON_BYTES, "dataset card") != json_bytes(card):
+                problems.append(f"{card_path}: altered (not the bytes vlp_sim writes)")
+        except VlpSimError as exc:
+            problems.append(str(exc))
     counts = card.get("counts")
     n_shards = counts.get("shards") if isinstance(counts, dict) else None
     if isinstance(n_shards, bool) or not isinstance(n_shards, int) or not 0 <= n_shards <= MAX_SHARDS:
