@@ -117,6 +117,8 @@ def test_renderer_methods_check_their_arguments(scene):
         fr.bases(v.Pose(np.zeros(3)), camera=scene.camera.replace(fx=-1.0))
     with pytest.raises(TypeError, match="camera"):
         fr.bases(v.Pose(np.zeros(3)), camera="cam")
+    with pytest.raises(VlpSimError, match="64 MP"):
+        fr.bases(v.Pose(np.zeros(3)), camera=scene.camera.replace(width=20000, height=20000))
 
 
 OBJECTS = st.one_of(st.none(), st.integers(), st.floats(), st.text(max_size=5), st.binary(max_size=5),

@@ -167,7 +167,7 @@ def test_largest_accepted_frame_start_keeps_the_pwm_phase(paper_scene):
     cam = paper_scene.camera
     prof = paper_scene.leds[0].profile
     t_max = max_frame_start_s(cam, cam.exposure_s)
-    assert 1e3 < t_max < 1e6   # about 2.5 days of frame time at 20 us rows
+    assert 1e4 < t_max < 1e6   # about a day of frame time at 20 us rows (9.0e4 s)
     # A whole number of PWM periods later the rows must see the same on-fractions.
     k = math.floor(t_max / prof.period_s)
     t0 = k * prof.period_s

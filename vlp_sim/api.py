@@ -23,7 +23,7 @@ import numpy as np
 from .sim import frame as _frame
 from .sim import led as _led
 from .sim.camera import Camera, Pose
-from .sim.scene import Scene, check_camera
+from .sim.scene import Scene, check_camera, check_work_limits
 
 __all__ = ["render_frame", "FrameRenderer", "locate", "locate_detailed", "load_codebook"]
 
@@ -64,6 +64,7 @@ class FrameRenderer(_frame.FrameRenderer):
         _seed("FrameRenderer.bases (pose_index)", pose_index)
         if camera is not None:
             check_camera(camera, "FrameRenderer.bases")
+            check_work_limits(camera, self.scene.render, "FrameRenderer.bases")
         if leds is not None:
             _type("FrameRenderer.bases", "leds", leds, tuple, "a tuple of Led")
         return super().bases(pose, seed, pose_index, camera, leds, scene_check)

@@ -181,7 +181,7 @@ def _run_dask(fn, cfg, tasks, scheduler: str, timeout_s: float):
         def submit(t):
             return client.submit(fn, cfg, t, key=f"vlp-{cfg.digest()[:12]}-{fn.__name__}-{t}", pure=False)
 
-        ac = as_completed([submit(t) for t in itertools.islice(it, window)])
+        ac = as_completed([submit(t) for t in itertools.islice(it, window)], loop=client.loop)
         for fut in ac:
             nxt = next(it, _END)
             if nxt is not _END:
