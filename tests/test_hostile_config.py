@@ -80,7 +80,7 @@ DATASET_CASES = [
      "64 MP"),
     ("camera_wide", "", {"width = 640": "width = 20001"}, "camera.width", "expected a value <= 20000"),
     ("spp_huge", "[render]\nspp_led = 65536\n", {"width = 640": "width = 4000", "height = 480": "height = 3000"},
-     "camera", "Mitsuba pass"),
+     "render", "Mitsuba pass"),
     ("frames_1e9", "", {"frames = 8": "frames = 1000000000"}, "frames", f"expected a value <= {MAX_FRAMES}"),
     ("shards_too_many", "", {"frames = 8": "frames = 9000000", "shard_size = 4": "shard_size = 2"},
      "shard_size", "more than the 1000000"),
@@ -112,7 +112,7 @@ SCENE_CASES = [
     ("black", ("reference_fill = 0.8", "reference_fill = 1e-7"), "sensor", "black"),
     ("led_5m", ("diameter_m = 0.10          # ASSUMED (configurable)\n\n[[leds]]", "diameter_m = 5.0\n\n[[leds]]"),
      "leds[0].position_m", "does not fit"),
-    ("spp", ("spp_led = 64", "spp_led = 2000"), "camera", "Mitsuba pass"),
+    ("spp", ("spp_led = 64", "spp_led = 2000"), "render", "Mitsuba pass"),
 ]
 
 
@@ -269,5 +269,14 @@ def test_scene_replace_in_the_api_meets_the_caps(paper_scene):
         paper_scene.replace(leds=(dataclasses.replace(paper_scene.leds[0], radiance=1e300),))
     with pytest.raises(TypeError, match="Scene.camera"):
         paper_scene.replace(camera=None)
+    # The sensor's guard: no path asks NumPy's Poisson sampler for an overflowing mean.
+    with pytest.raises(v.VlpSimError, match="sensor full_well_e"):
+        paper_scene.replace(sensor=dataclasses.replace(paper_scene.sensor, full_well_e=0.0))
+    with pytest.raises(v.VlpSimError, match="sensor gamma"):
+        paper_scene.replace(sensor=dataclasses.replace(paper_scene.sensor, gamma=0.0))
+    with pytest.raises(v.VlpSimError, match="brightest pixel"):
+        paper_scene.replace(sensor=dataclasses.replace(paper_scene.sensor, reference_radiance=1e-300))
+    with pytest.raises(v.VlpSimError, match="ambient_radiance"):
+        paper_scene.replace(ambient_radiance=1e300)
     with pytest.raises(v.VlpSimError, match="camera fx"):
         paper_scene.replace(camera=paper_scene.camera.replace(fx=float("nan")))

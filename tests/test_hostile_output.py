@@ -39,6 +39,7 @@ def _assert_only_complete_files(out: Path) -> None:
             assert cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None, p
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("limit", [2_000, 30_000])
 def test_full_disk_during_a_dataset(tmp_path, limit):
     out = tmp_path / "ds"

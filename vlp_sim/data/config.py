@@ -18,7 +18,7 @@ from ..config import Section, load_toml
 from ..errors import ConfigError, VlpSimError
 from ..io import json_bytes, to_jsonable
 from ..sim.led import Codebook, check_resolvable, load_codebook
-from ..sim.scene import Scene, check_scene, load_scene, parse_camera, parse_render
+from ..sim.scene import Scene, check_scene, check_scene_parts, load_scene, parse_camera, parse_render
 from ..sim.sensor import load_sensor
 
 __all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation",
@@ -260,10 +260,10 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
         for i, pid in enumerate(codebook.ids):
             check_resolvable(codebook[pid], cam.row_time_s, cam.exposure_s, codebook.path, f"profile[{i}].frequency_hz")
 
-    try:
-        scene = scene.replace(camera=cam, sensor=sensor, render=render, leds=leds)
-    except VlpSimError as exc:
-        raise root.error("camera" if root.has("camera") else "render", str(exc)) from None
+    # The checks Scene makes on construction, with this config's keys in the messages.
+    check_scene_parts(cam, leds, sensor, render, scene.ambient_radiance,
+                      lambda part, m: root.error({"leds": "leds", "ambient": "scene"}.get(part, part), m))
+    scene = scene.replace(camera=cam, sensor=sensor, render=render, leds=leds)
 
     ps = root.section("pose")
     mode = ps.string("mode", "random", choices=["random", "grid", "list"])

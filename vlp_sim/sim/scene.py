@@ -132,10 +132,8 @@ class Scene:
         if len(self.leds) > MAX_LEDS:
             raise VlpSimError(f"scene {self.name}: {len(self.leds)} luminaires, more than the {MAX_LEDS} "
                               "vlp_sim renders")
-        check_camera(self.camera, f"scene {self.name}")
-        for led in self.leds:
-            check_led(led, f"scene {self.name}")
-        check_work_limits(self.camera, self.render, f"scene {self.name}")
+        check_scene_parts(self.camera, self.leds, self.sensor, self.render, self.ambient_radiance,
+                          lambda part, m: VlpSimError(f"scene {self.name}: {m}"))
 
     def led(self, led_id: int) -> Led:
         for led in self.leds:
@@ -212,6 +210,57 @@ def check_camera(camera, where: str = "camera") -> None:
         raise VlpSimError(f"{where}: camera dist must be finite")
     if camera.rolling_axis not in ("rows", "columns"):
         raise VlpSimError(f"{where}: camera rolling_axis must be 'rows' or 'columns', got {camera.rolling_axis!r}")
+
+
+def check_scene_parts(camera, leds, sensor, render, ambient_radiance, err) -> None:
+    """The checks every :class:`Scene` passes on construction, whatever built it.
+
+    Camera, LEDs, ambient and sensor values in their bounds, the noise model's
+    overflow guard (at the longest exposure a frame may use, 1 s, no pixel asks
+    NumPy's Poisson sampler for more than :data:`MAX_PIXEL_ELECTRONS`) and the
+    work limits. ``err(part, message)`` builds the exception, ``part`` being
+    "camera", "leds", "ambient", "sensor" or "render".
+    """
+    def run(part, fn, *args):
+        try:
+            fn(*args)
+        except VlpSimError as exc:
+            raise err(part, str(exc).removeprefix("scene: ")) from None
+
+    run("camera", check_camera, camera, "camera")
+    for led in leds:
+        run("leds", check_led, led, "scene")
+    if not (_finite(ambient_radiance) and 0.0 <= ambient_radiance <= 1e6):
+        raise err("ambient", f"ambient_radiance must be in [0, 1e6], got {ambient_radiance!r}")
+    run("sensor", check_sensor, sensor, "sensor")
+    t_max = 1.0 if sensor.reference_exposure_s else camera.exposure_s
+    peak = (max(led.radiance for led in leds) + ambient_radiance) * sensor.electrons_per_unit(t_max)
+    if not peak <= MAX_PIXEL_ELECTRONS:
+        raise err("sensor", f"the brightest pixel could hold {peak:.3g} e-, more than the {MAX_PIXEL_ELECTRONS:g} "
+                  "the sensor model draws; lower reference_fill or the radiance (or raise reference_radiance)")
+    try:
+        check_work_limits(camera, render, "camera")
+    except VlpSimError as exc:
+        raise err("render" if "pass" in str(exc) else "camera", str(exc).removeprefix("camera: ")) from None
+
+
+def check_sensor(sensor, where: str = "scene") -> None:
+    """Raise ``TypeError``/:class:`VlpSimError` unless ``sensor`` holds values :func:`load_sensor` would accept."""
+    if not isinstance(sensor, SensorParams):
+        raise TypeError(f"{where} must be a SensorParams, got {type(sensor).__name__}")
+    bounds = {"full_well_e": (1.0, 1e9), "read_noise_e": (0.0, 1e6), "reference_fill": (1e-300, 10.0),
+              "reference_radiance": (1e-300, 1e9), "gamma": (0.1, 10.0), "dark_current_e": (0.0, 1e9)}
+    for name, (lo, hi) in bounds.items():
+        val = getattr(sensor, name)
+        if not (_finite(val) and lo <= val <= hi):
+            raise VlpSimError(f"{where} {name} must be in [{lo:g}, {hi:g}], got {val!r}")
+    t = sensor.reference_exposure_s
+    if t is not None and not (_finite(t) and 0.0 < t <= 1.0):
+        raise VlpSimError(f"{where} reference_exposure_s must be in (0, 1] s or None, got {t!r}")
+    if sensor.adc_bits not in (8, 10, 12, 14, 16):
+        raise VlpSimError(f"{where} adc_bits must be one of 8, 10, 12, 14, 16, got {sensor.adc_bits!r}")
+    if sensor.shot_noise_model not in ("hybrid", "exact"):
+        raise VlpSimError(f"{where} shot_noise_model must be 'hybrid' or 'exact'")
 
 
 def check_led(led, where: str = "scene") -> None:
@@ -545,9 +594,7 @@ def load_scene(path: str | Path) -> Scene:
     sensor = load_sensor(root.section("sensor", optional=True))
     render = parse_render(root.section("render", optional=True))
     root.finish()
-    try:
-        scene = Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed))
-    except VlpSimError as exc:
-        raise ConfigError(path, "camera", str(exc)) from None
+    check_scene_parts(camera, leds, sensor, render, ambient, lambda part, m: ConfigError(path, part, m))
+    scene = Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed))
     check_scene(scene, lambda key, m: ConfigError(path, key, m))
     return scene

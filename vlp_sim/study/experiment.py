@@ -34,6 +34,7 @@ from ..errors import ConfigError, VlpSimError
 from ..data.plan import pose_spec, render_shard_frames
 from ..data.shards import execute_shards, shard_manifest_path
 from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, read_json, sha256_file
+from ..sim.scene import check_scene_parts
 from ..sim.sensor import load_sensor
 from ..vlp.locate import load_model, locate_detailed
 from ..vlp.solver import solve_pose
@@ -127,6 +128,9 @@ def load_experiment(path: str | Path) -> Experiment:
         perturb = parse_perturbation(sec.section("perturb", optional=True), base=base.perturb)
         sensor = load_sensor(sec.section("sensor", optional=True), base=base.scene.sensor)
         sec.finish()
+        sc = base.scene
+        check_scene_parts(sc.camera, sc.leds, sensor, sc.render, sc.ambient_radiance,
+                          lambda part, m: sec.error(part if part == "sensor" else "", m))
         scene = base.scene.replace(sensor=sensor)
         ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
         # A scenario's overrides meet the same physical checks as the base config's.
