@@ -670,13 +670,16 @@ def check_solver_args(led_map, camera, who: str) -> None:
     These are programming errors, not bad data: a wrong object here would
     otherwise surface as an AttributeError from deep inside the solver.
     """
-    if not isinstance(led_map, Mapping):
+    # type() first: the isinstance checks against ABCs cost a microsecond per fix.
+    if type(led_map) is not dict and not isinstance(led_map, Mapping):
         raise TypeError(f"{who}: led_map must be a mapping of LED ID -> (x, y, z) m, got {type(led_map).__name__}")
-    if not isinstance(camera, Camera):
+    if type(camera) is not Camera and not isinstance(camera, Camera):
         raise TypeError(f"{who}: camera must be a vlp_sim Camera, got {type(camera).__name__}")
-    vals = (camera.fx, camera.fy, camera.cx, camera.cy)
-    if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-               and math.isfinite(v) for v in vals) or not (camera.fx > 0 and camera.fy > 0):
+    try:
+        ok = camera.fx > 0 and camera.fy > 0 and math.isfinite(camera.fx + camera.fy + camera.cx + camera.cy)
+    except TypeError:
+        ok = False
+    if not ok:
         raise TypeError(f"{who}: camera intrinsics must be finite numbers with fx, fy > 0, got "
                         f"fx={camera.fx!r}, fy={camera.fy!r}, cx={camera.cx!r}, cy={camera.cy!r}")
 
