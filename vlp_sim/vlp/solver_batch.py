@@ -19,6 +19,11 @@ every other row through ``solve_pose``.
 
 Failed rows carry NaN in the numeric arrays and their reason in ``reason``; an
 ok row never holds a NaN.
+
+Why this module is long (~650 lines): it restates ``solve_pose``'s exact path
+check by check (parsing, gravity, undistortion, levelling, the quadratic, the
+root choice, the residual) over arrays. Keep it in step with vlp/solver.py;
+``tests/test_solver_batch.py`` compares the two on random and hostile rows.
 """
 from __future__ import annotations
 
