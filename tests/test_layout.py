@@ -13,7 +13,7 @@ from helpers import ROOT
 
 PACKAGE = ROOT / "vlp_sim"
 #: Layer of each subpackage; the base modules (vlp_sim/*.py) are 0, the CLI on top.
-LAYERS = {"sim": 1, "vlp": 2, "data": 3, "study": 4}
+LAYERS = {"sim": 1, "vlp": 2, "data": 3, "study": 4, "api": 5}
 TOP = {"vlp_sim.cli", "vlp_sim.__main__", "vlp_sim.doc_keys"}
 MAX_LINES = 600
 #: Over the limit and being split by the engineers who own them (issue 11): this

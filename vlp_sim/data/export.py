@@ -31,7 +31,7 @@ from ..resources import is_name, shipped
 from ..sim.render import led_outline
 from .config import DatasetConfig, load_dataset_config
 from .plan import FRAME_COLUMNS, LED_COLUMNS, pose_spec, run_dataset_shard
-from .shards import DATASET_SCHEMA, execute_shards, load_manifests, sha256_hex
+from .shards import DATASET_SCHEMA, dataset_integrity, execute_shards, load_manifests, seal_card, sha256_hex
 
 __all__ = ["finalize_dataset", "generate_dataset", "coco_document", "coco_result", "card_date", "clip_polygon",
            "polygon_area", "FIELDS", "CITATION"]
@@ -238,14 +238,15 @@ def finalize_dataset(out: Path, cfg: DatasetConfig, timing: dict) -> dict:
         "decode": "cv2.imread(path, cv2.IMREAD_UNCHANGED); labels via json; tables via csv (floats in repr form)",
         "schemas": {"card.json": "card.schema.json", "frames/NNNNNN.json": "frame.schema.json",
                     "where": "vlp_sim/schemas/ in the installed package (vlp_sim.resources.schema)"},
+        "integrity": dataset_integrity(out, cfg.n_shards),
     }
-    atomic_write_bytes(out / "card.json", json_bytes(card))
+    atomic_write_bytes(out / "card.json", json_bytes(seal_card(card)))
     atomic_write_bytes(out / "timing.json", json_bytes(timing))
     return card
 
 
 def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, workers: int | None = None,
-                     scheduler: str | None = None) -> dict:
+                     scheduler: str | None = None, scheduler_timeout_s: float | None = None) -> dict:
     """Generate (or resume) a dataset; return its card.
 
     Parameters
@@ -258,11 +259,29 @@ def generate_dataset(config: str | Path | DatasetConfig, out: str | Path, worker
         Local worker processes (default: the config's ``run.workers``).
     scheduler : str, optional
         Dask scheduler address (default: the config's ``run.scheduler``).
+    scheduler_timeout_s : float, optional
+        Limit (s) on reaching the scheduler (default
+        :data:`vlp_sim.data.executor.SCHEDULER_TIMEOUT_S`).
+
+    Raises
+    ------
+    TypeError
+        ``config`` is not a path or a DatasetConfig, ``out`` not a path, ``workers``
+        not a positive integer.
+    VlpSimError
+        A bad config, an unwritable ``out``, an unreachable scheduler.
     """
+    if not isinstance(config, (str, Path, DatasetConfig)):
+        raise TypeError(f"generate_dataset: config must be a path or a DatasetConfig, got {type(config).__name__}")
+    if not isinstance(out, (str, Path)):
+        raise TypeError(f"generate_dataset: out must be a str or Path, got {type(out).__name__}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise TypeError(f"generate_dataset: workers must be an integer >= 1, got {workers!r}")
     if isinstance(config, str) and is_name(config, "experiments"):
         config = shipped("experiments", config)
     cfg = config if isinstance(config, DatasetConfig) else load_dataset_config(config)
     out = Path(out)
     timing = execute_shards(cfg, out, run_dataset_shard, "dataset", workers or cfg.workers,
-                            scheduler if scheduler is not None else cfg.scheduler)
+                            scheduler if scheduler is not None else cfg.scheduler,
+                            scheduler_timeout_s=scheduler_timeout_s)
     return finalize_dataset(out, cfg, timing)

@@ -21,7 +21,6 @@ import csv
 import dataclasses
 import hashlib
 import io
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,14 +29,17 @@ import numpy as np
 
 from .. import backend
 from ..config import Section, load_toml
-from ..data.config import DatasetConfig, Perturbation, load_dataset_config, parse_perturbation
+from ..data.config import DatasetConfig, Perturbation, check_dataset_physics, load_dataset_config, parse_perturbation
+from ..errors import ConfigError, VlpSimError
 from ..data.plan import pose_spec, render_shard_frames
 from ..data.shards import execute_shards, shard_manifest_path
-from ..io import atomic_write_bytes, json_bytes
+from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, read_json, sha256_file
+from ..sim.scene import check_scene_parts
 from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
-from ..vlp.locate import default_model_path, load_model, locate_detailed
+from ..vlp.locate import load_model, locate_detailed
 from ..vlp.solver import solve_pose
+from ..vlp.solver_batch import solve_pose_batch
 from .plots import experiment_figures, sweep_figures
 from .sweeps import load_sweep, sweep_dataset, sweep_poses
 
@@ -76,7 +78,7 @@ class ScenarioRun:
     def resolved(self) -> dict:
         model_hash = None
         if self.model and Path(self.model).exists():
-            model_hash = hashlib.sha256(Path(self.model).read_bytes()).hexdigest()
+            model_hash = sha256_file(self.model, MAX_MODEL_BYTES, "model")[0]
         return {"scenario": self.name, "dataset": self.dataset.resolved(), "solvers": list(self.solvers),
                 "model": self.model, "model_sha256": model_hash}
 
@@ -96,6 +98,8 @@ class Experiment:
 
 def load_experiment(path: str | Path) -> Experiment:
     """Load and validate an experiment config (``kind = "experiment"``): a file or a shipped name."""
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"load_experiment: path must be a str or Path, got {type(path).__name__}")
     if isinstance(path, str) and is_name(path, "experiments"):
         path = shipped("experiments", path)
     path = Path(path)
@@ -111,8 +115,7 @@ def load_experiment(path: str | Path) -> Experiment:
             close = difflib.get_close_matches(s, SOLVERS, n=1)
             raise root.error("solvers", f"unknown solver {s!r}" + (f" (did you mean '{close[0]}'?)" if close else
                                                                  f"; known: {', '.join(SOLVERS)}"))
-    model = root.resource("model", "models", None)
-    model = str(model if model is not None else default_model_path(base.scene))
+    model = _experiment_model(root, base)
     budget = root.boolean("budget", True)
     scen_secs = root.sections("scenarios", optional=True)
     scenarios = []
@@ -128,14 +131,61 @@ def load_experiment(path: str | Path) -> Experiment:
         perturb = parse_perturbation(sec.section("perturb", optional=True), base=base.perturb)
         sensor = load_sensor(sec.section("sensor", optional=True), base=base.scene.sensor)
         sec.finish()
+        sc = base.scene
+        check_scene_parts(sc.camera, sc.leds, sensor, sc.render, sc.ambient_radiance,
+                          lambda part, m: sec.error(part if part == "sensor" else "", m))
         scene = base.scene.replace(sensor=sensor)
         ds = dataclasses.replace(base, name=f"{base.name}.{name}", perturb=perturb, scene=scene)
+        # A scenario's overrides meet the same physical checks as the base config's.
+        check_dataset_physics(ds, lambda key, m, _s=sec: ConfigError(path, _scenario_key(_s, key), m))
         scenarios.append(ScenarioRun(name, ds, tuple(solvers), model, desc))
     sweep = None
     if root.has("sweep"):
         sweep = load_sweep(root.section("sweep", optional=True), base)
         scenarios = [dataclasses.replace(s, dataset=sweep_dataset(s.dataset, sweep)) for s in scenarios]
+        for s in scenarios:
+            check_dataset_physics(s.dataset, lambda key, m: ConfigError(path, "sweep", f"{key}: {m}"))
     return Experiment(base.name, path, tuple(scenarios), budget, sweep, root.string("description", ""))
+
+
+def _scenario_key(sec: Section, key: str) -> str:
+    # perturb/sensor keys belong to the scenario's tables; others to the base config.
+    return sec.key(key) if key.split(".")[0] in ("perturb", "sensor") else key
+
+
+def _experiment_model(root: Section, base: DatasetConfig) -> str:
+    """The LED-ID model of an experiment: ``model`` (a name or path), or the one for the codebook in use.
+
+    The codebook in use is the config's ``[leds] codebook`` when IDs are drawn
+    from it, else the scene's. A model whose classes do not cover every ID the
+    frames may carry is refused: it could never identify those LEDs, and the
+    experiment would report a meaningless ID accuracy.
+    """
+    from ..vlp.classifier import LedIdClassifier
+
+    cb = base.codebook if base.assign == "random" else base.scene.codebook
+    ids = sorted(cb.ids) if base.assign == "random" else sorted(led.id for led in base.scene.leds)
+    if root.has("model") and root.raw("model"):
+        path = root.resource("model", "models")
+        key = "model"
+    else:
+        try:
+            path = shipped("models", cb.name)
+        except VlpSimError:
+            raise root.error("model", f"no shipped LED-ID model for codebook {cb.name!r} (the codebook in use); "
+                             "train one with `vlp-sim train` and name it here") from None
+        key = "leds.codebook" if base.assign == "random" else "scene"
+    try:
+        clf = LedIdClassifier.load(path)
+    except VlpSimError as exc:
+        raise root.error("model", str(exc)) from None
+    known = {int(c) for c in clf.classes_}
+    missing = [i for i in ids if i not in known]
+    if missing:
+        raise root.error(key, f"model {path.name} knows LED IDs {sorted(known)}, but the frames carry IDs {ids} "
+                         f"(codebook {cb.name}): {missing} could never be identified; give a model trained on "
+                         "this codebook (`model = ...`)")
+    return str(path)
 
 
 # -- running ---------------------------------------------------------------------------
@@ -152,30 +202,45 @@ def _wrap(a: float) -> float:
 
 
 def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
-    """Render and locate one shard of a scenario; return its fix rows (writes nothing)."""
+    """Render and locate one shard of a scenario; return its fix rows (writes nothing).
+
+    Every frame is detected and classified as ``vlp-sim locate`` does; the
+    identified LEDs of all the shard's frames are then solved per solver in one
+    batch (:func:`vlp_sim.vlp.solver_batch.solve_pose_batch`: two-LED exact fixes
+    vectorised, the rest one at a time), so ``t_solve_s`` is the batch's time
+    per fix.
+    """
     ds = run.dataset
     scene = ds.scene  # the nominal scene: what the user's map and calibration say
     model = load_model(run.model, scene)
-    rows = []
+    led_map = scene.led_map()
+    frames = []
     for i, frame in render_shard_frames(ds, shard):
         p = i // ds.frames_per_pose
         spec = pose_spec(ds, p)
-        truth = spec.pose
-        true_ids = sorted(led["id"] for led in frame.labels["leds"] if led["visible"])
         res = locate_detailed(frame.codes, scene, model, method="exact")
+        frames.append((i, p, spec, res, sorted(led["id"] for led in frame.labels["leds"] if led["visible"]),
+                       int(_ids_correct(res, frame.labels))))
+    pairs = [[(x.led_id, x.center_px) for x in res.identified] for _i, _p, _s, res, _t, _c in frames]
+    solved = {}
+    for solver in run.solvers:
+        method = "exact" if solver == "exact+imu" else solver
+        gravity = ([(spec.pose.roll_deg, spec.pose.pitch_deg) for _i, _p, spec, *_ in frames]
+                   if solver == "exact+imu" else None)
+        t0 = time.perf_counter()
+        fixes = solve_pose_batch(pairs, led_map, scene.camera, method=method, gravity=gravity)
+        t_solve = (time.perf_counter() - t0) / max(1, len(fixes))
+        # As locate_detailed says it: a frame without any detection failed for that reason.
+        fixes = [dataclasses.replace(f, reason="no LED detected in the image") if not f.ok and not fr[3].detections
+                 else f for f, fr in zip(fixes, frames)]
+        solved[solver] = (fixes, t_solve)
+    rows = []
+    for k, (i, p, spec, res, true_ids, ids_ok) in enumerate(frames):
+        truth = spec.pose
         base_t = res.t_detect_s + res.t_classify_s
         g = spec.grid_point or (None, None, None, None)
-        pairs = [(x.led_id, x.center_px) for x in res.identified]
-        led_map = scene.led_map()
         for solver in run.solvers:
-            if solver == "exact":
-                fix, t_solve = res.fix, res.t_solve_s
-            else:
-                method = "exact" if solver == "exact+imu" else solver
-                gravity = (truth.roll_deg, truth.pitch_deg) if solver == "exact+imu" else None
-                t0 = time.perf_counter()
-                fix = solve_pose(pairs, led_map, scene.camera, method=method, gravity=gravity)
-                t_solve = time.perf_counter() - t0
+            fix, t_solve = solved[solver][0][k], solved[solver][1]
             row = {"scenario": run.name, "frame": i, "pose_index": p, "grid_ix": g[0], "grid_iy": g[1],
                    "grid_iz": g[2], "repeat": g[3], "true_x_m": truth.position_m[0], "true_y_m": truth.position_m[1],
                    "true_z_m": truth.position_m[2], "true_yaw_deg": truth.yaw_deg % 360.0,
@@ -186,7 +251,7 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
                    "t_detect_s": res.t_detect_s, "t_classify_s": res.t_classify_s, "t_solve_s": t_solve,
                    "t_fix_s": base_t + t_solve}
             # An ID is right when the classifier's label matches the LED detected there.
-            row["ids_correct"] = int(_ids_correct(res, frame.labels))
+            row["ids_correct"] = ids_ok
             if fix.ok:
                 e = np.asarray(fix.position_m) - truth.position_m
                 row.update({"x_m": fix.position_m[0], "y_m": fix.position_m[1], "z_m": fix.position_m[2],
@@ -210,20 +275,46 @@ def _ids_correct(res, labels) -> bool:
 
 
 def run_experiment(exp: Experiment, out: str | Path, workers: int | None = None, scheduler: str | None = None,
-                   plots: bool = True) -> dict:
-    """Run (or resume) every scenario, then write fixes, summary and figures; return the summary."""
+                   plots: bool = True, scheduler_timeout_s: float | None = None) -> dict:
+    """Run (or resume) every scenario, then write fixes, summary and figures; return the summary.
+
+    Parameters
+    ----------
+    exp : Experiment
+        From :func:`load_experiment`.
+    out : path
+        Output folder (a folder holding a run of the same experiment is resumed).
+    workers : int, optional
+        Local worker processes (default: the config's ``run.workers``).
+    scheduler : str, optional
+        Dask scheduler address (default: the config's ``run.scheduler``).
+    plots : bool
+        Write the figures.
+    scheduler_timeout_s : float, optional
+        Limit (s) on reaching the scheduler (default
+        :data:`vlp_sim.data.executor.SCHEDULER_TIMEOUT_S`).
+    """
+    if not isinstance(exp, Experiment):
+        raise TypeError(f"run_experiment: exp must be an Experiment (from load_experiment), got {type(exp).__name__}")
+    if not isinstance(out, (str, Path)):
+        raise TypeError(f"run_experiment: out must be a str or Path, got {type(out).__name__}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise TypeError(f"run_experiment: workers must be an integer >= 1, got {workers!r}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise VlpSimError(f"--out: {out} exists and is not a folder")
+    make_folder(out, "--out")
     timings = {}
     for run in exp.scenarios:
         timings[run.name] = execute_shards(run, out / "scenarios" / run.name, run_experiment_shard, "experiment",
                                            workers or run.dataset.workers,
-                                           scheduler if scheduler is not None else run.dataset.scheduler)
+                                           scheduler if scheduler is not None else run.dataset.scheduler,
+                                           scheduler_timeout_s=scheduler_timeout_s)
     rows = []
     for run in exp.scenarios:
         d = out / "scenarios" / run.name
         for s in range(run.n_shards):
-            rows += json.loads(shard_manifest_path(d, s).read_text())["rows"]
+            rows += read_json(shard_manifest_path(d, s), what="shard manifest")["rows"]
     atomic_write_bytes(out / "fixes.csv", _rows_csv(rows))
     summary = summarize(exp, rows)
     if exp.sweep is not None:
