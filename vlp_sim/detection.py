@@ -60,7 +60,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import luminaire
+from .candidates import Frame, find_blobs, reduction_factor, vote_axis
 from .config import VlpSimError
+from .stripes import measure_stripes
 
 __all__ = ["LedObservation", "detect_leds", "FEATURES_PAPER", "FEATURES_EXTENDED"]
 
@@ -70,14 +73,14 @@ FEATURES_PAPER = ("area_px", "bright_stripes", "duty_ratio")
 FEATURES_EXTENDED = FEATURES_PAPER + ("stripe_period_rows", "radius_px", "stripe_frequency_per_row",
                                       "period_measured")
 
-_CELL_BITS = 4
-_CELL = 1 << _CELL_BITS  # candidate clustering grid (16 px)
 _MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
-_MAX_POINTS = 2_000_000  # beyond this many bright pixels, cluster from a block-reduced mask instead
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
 _STEPS = np.arange(_WALK + 1)
 _BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
 _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
+_P_MAX = 200.0       # longest stripe period searched (lines)
+_NON_BEACON_MAX = 0.45  # confidence cap of a steady (unmodulated) light
+_ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,12 @@ class LedObservation:
     confidence: float
     touches_border: bool
     radius_px: float
+    rolling_axis: str = "rows"
+    period_std_rows: float = 0.0
+    is_beacon: bool = True
+    stripe_contrast: float = 0.0
+    mean_bgr: tuple = (0.0, 0.0, 0.0)
+    method: str = "disc"
 
     def features(self, kind: str = "paper") -> np.ndarray:
         """Feature vector for the LED-ID classifier.
@@ -162,49 +171,6 @@ class LedObservation:
             p = self.stripe_period_rows
             return np.array(base + [p, self.radius_px, 1.0 / p if p > 0 else 0.0, 1.0 if p > 0 else 0.0], float)
         raise VlpSimError(f"features: kind must be 'paper' or 'extended', got {kind!r}")
-
-
-# --------------------------------------------------------------------------- input
-
-
-def _as_grey(image) -> tuple[np.ndarray, float]:
-    """Validate ``image`` and return a 2-D grey array (uint8, uint16 or float32) and its full scale."""
-    if not isinstance(image, np.ndarray):
-        raise VlpSimError(f"detect_leds: image must be a numpy array, got {type(image).__name__}")
-    if image.size == 0:
-        raise VlpSimError(f"detect_leds: image is empty (shape {image.shape})")
-    if image.ndim not in (2, 3):
-        raise VlpSimError(f"detect_leds: image must be 2-D (grey) or 3-D (H x W x 3 BGR), got shape {image.shape}")
-    if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
-        raise VlpSimError(f"detect_leds: a 3-D image needs 1, 3 (BGR) or 4 (BGRA) channels, got {image.shape[2]}")
-    dt = image.dtype
-    if dt not in (np.uint8, np.uint16, np.float32, np.float64):
-        raise VlpSimError(f"detect_leds: unsupported dtype {dt} (use uint8, uint16, float32 or float64)")
-    img = image
-    if dt.kind == "f":
-        if not np.isfinite(img).all():
-            raise VlpSimError("detect_leds: float image contains NaN or infinite values")
-        if dt == np.float64:
-            img = img.astype(np.float32)
-    if img.ndim == 3:
-        if img.shape[2] == 1:
-            img = img[:, :, 0]
-        else:
-            code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-            img = cv2.cvtColor(np.ascontiguousarray(img), code)
-    if img.strides[1] != img.itemsize:
-        # cv2 needs each line contiguous (a column-strided view would be rejected).
-        img = np.ascontiguousarray(img)
-    if img.dtype == np.uint8:
-        full = 255.0
-    elif img.dtype == np.uint16:
-        # 16-bit containers often hold 10/12/14-bit codes: take the smallest usual
-        # ADC depth that holds the frame's maximum, so noise floors scale with it.
-        m = float(cv2.minMaxLoc(img)[1])
-        full = next(float(2 ** b - 1) for b in (8, 10, 12, 14, 16) if m <= 2 ** b - 1)
-    else:
-        full = 1.0
-    return img, full
 
 
 # ----------------------------------------------------------------------- geometry
@@ -526,7 +492,7 @@ def _group_ellipse(B, idx):
 
 
 def _stripe_fit(p: np.ndarray, rows: np.ndarray):
-    """Period, bright width and edge count from an on-fraction profile.
+    """Period, bright width, edge count and the period's standard error from an on-fraction profile.
 
     Parameters
     ----------
@@ -539,12 +505,18 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
         Stripe period and bright width at half level (lines); nan when not measurable.
     n_edges : int
         Number of half-level crossings inside the disc.
+    period_se : float
+        Standard error of the period (lines) from the residuals of the edge-time fit
+        (``s^2 (X^T X)^-1`` with ``s`` the residual standard deviation, at least 0.01
+        line); inf when the fit has no residual degrees of freedom.
+    rise : float
+        Line (in ``rows`` units) of a fitted rising edge; nan when not measured.
     """
     s = p - 0.5
     idx = np.flatnonzero((s[:-1] * s[1:] < 0) & (rows[1:] - rows[:-1] == 1))
     ne = int(idx.size)
     if ne < 3:
-        return math.nan, math.nan, ne
+        return math.nan, math.nan, ne, math.inf, math.nan
     s0, s1 = s[idx], s[idx + 1]
     t = rows[idx] + s0 / (s0 - s1)
     rising = s1 > 0
@@ -557,17 +529,25 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
         kk = np.arange(ne, dtype=float)
         kc = kk - kk.mean()
         P = float(kc @ (t - t.mean()) / (kc @ kc))
-        return (P if P > 1.0 else math.nan), math.nan, ne
+        res = t - t.mean() - P * kc
+        se = max(math.sqrt(float(res @ res) / (ne - 2)), 0.01) / math.sqrt(float(kc @ kc))
+        rise = float(t[0]) if rising[0] else math.nan
+        return (P if P > 1.0 else math.nan), math.nan, ne, (se if P > 1.0 else math.inf), rise
     # Normal equations of t = a + P k + W fall.
     sk, skk, skf = float(k.sum()), float(k @ k), float(k @ fall)
     sol = _solve3(float(ne), sk, nf, skk, skf, nf, float(t.sum()), float(k @ t), float(fall @ t))
     if sol is None:
-        return math.nan, math.nan, ne
+        return math.nan, math.nan, ne, math.inf, math.nan
     a0, P, Wd = sol
     res = a0 + P * k + Wd * fall - t
     if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(float(res @ res) / ne) > max(0.75, 0.1 * P):
-        return math.nan, math.nan, ne
-    return P, Wd, ne
+        return math.nan, math.nan, ne, math.inf, math.nan
+    se = math.inf
+    if ne > 3:
+        col = _solve3(float(ne), sk, nf, skk, skf, nf, 0.0, 1.0, 0.0)   # column of (X^T X)^-1
+        if col is not None and col[1] > 0:
+            se = max(math.sqrt(float(res @ res) / (ne - 3)), 0.01) * math.sqrt(col[1])
+    return P, Wd, ne, se, float(a0)
 
 
 def _refine_circle(x, y, cx, cy, r, iters=1):
@@ -694,7 +674,7 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     hi = lev[lev > 0.5 * peak]
     plateau = float(np.partition(hi, int(0.8 * (hi.size - 1)))[int(0.8 * (hi.size - 1))])
     vp = lev / plateau
-    P, Wd, n_edges = _stripe_fit(vp, vr)
+    P, Wd, n_edges, P_se, rise = _stripe_fit(vp, vr)
     # Bright stripes: runs of lines covered by the group's bands (caps included).
     spans = sorted((B.top[i], B.bottom[i]) for i in idx)
     n_bright, end = 0, -10
@@ -717,7 +697,10 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
         base = 0.45 * min(max(1.0 - 2 * r / 150.0, 0.0), 1.0)
     fit_q = 1.0 / (1.0 + (rms / max(0.5, 0.02 * r)) ** 2)
     pts_q = 1.0 if x.size >= 8 else 0.6
-    conf = base * fit_q * sharp_q * pts_q * geom_q
+    quality = fit_q * sharp_q * pts_q * geom_q
+    conf = base * quality
+    # How disc-like the rim itself is (residual, sharpness), whatever the arc's length.
+    rim_q = fit_q * sharp_q
 
     r0, c0 = box
     Hi, Wi = img_shape
@@ -729,19 +712,23 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
         conf *= 0.5
     return {"c": gcx, "r_": gcy, "ext_c": ext_c, "ext_r": ext_r, "area": math.pi * a_ax * b_ax,
             "stripes": n_bright, "duty": min(max(duty, 0.0), 1.0), "period": float(P),
-            "conf": min(max(conf, 0.0), 1.0), "touch": touch, "radius": float(r)}
+            "conf": min(max(conf, 0.0), 1.0), "touch": touch, "radius": float(r),
+            "quality": float(quality), "rim_quality": float(rim_q), "level": plateau, "period_se": float(P_se) if P > 0 else math.inf,
+            "n_edges": n_edges, "striped": bool(striped), "profile": (lev, nv, vr + r0), "rise": rise + r0,
+            "edge_w": float(edge_w), "method": "disc"}
 
 
-def _analyse_window(A, box, img_shape, floor, d_min, d_max):
-    """All LEDs in one candidate window of the rolling-frame image ``A``."""
-    r0, r1, c0, c1 = box
-    roi = np.ascontiguousarray(A[r0:r1, c0:c1], dtype=np.float32)
+def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
+    """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
+
+    Returns the discs (``_measure`` dicts) and the brightest level (above ``bg``) that
+    none of them explains.
+    """
+    r0, c0 = box
     H, W = roi.shape
     if H < 2 or W < 3:
-        return []
-    edge_valid = (c0 > 0, c1 < img_shape[1])
-    ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
-    bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
+        return [], 0.0
+    edge_valid = (c0 > 0, c0 + W < img_shape[1])
     S = cv2.integral(roi, sdepth=cv2.CV_64F)
     origin = (0.5 * W, 0.5 * H)
     out = []
@@ -787,46 +774,13 @@ def _analyse_window(A, box, img_shape, floor, d_min, d_max):
             rad = max(m["ext_r"], m["ext_c"]) + 3
             centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
             cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
-    return out
+    # Light the discs do not explain (above the background): a luminaire that is no
+    # sharp disc, or a dimmer one.
+    resid = float(roi.max() if free is None else cv2.minMaxLoc(roi, free)[1]) - bg
+    return out, resid
 
 
 # -------------------------------------------------------------------- candidates
-
-
-def _candidates(img, thr, roll_rows: bool, max_gap: int):
-    """Windows (rolling frame: r0, r1, c0, c1) around clusters of pixels above ``thr``."""
-    H, W = img.shape
-    if img.dtype == np.uint8:
-        # Same pass as one cv2.threshold; strictly above thr, as cv2.compare's CMP_GT.
-        mask = cv2.threshold(img, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
-    else:
-        mask = cv2.compare(img, float(thr), cv2.CMP_GT)
-    gh, gw = -(-H // _CELL), -(-W // _CELL)
-    if H * W > 4 * _MAX_POINTS and cv2.countNonZero(mask) > _MAX_POINTS:
-        # Very bright frames: skip the point list (memory), reduce the mask instead.
-        grid = (cv2.resize(mask, (gw, gh), interpolation=cv2.INTER_AREA) > 0).astype(np.uint8)
-    else:
-        pts = cv2.findNonZero(mask)
-        if pts is None:
-            return []
-        pts = pts.reshape(-1, 2)
-        grid = np.zeros((gh, gw), np.uint8)
-        grid[pts[:, 1] >> _CELL_BITS, pts[:, 0] >> _CELL_BITS] = 1
-    n, _, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(grid, 8, cv2.CV_32S, cv2.CCL_BBDT)
-    boxes = []
-    for x, y, w, h, _ in stats[1:].tolist():
-        u0, v0, u1, v1 = x * _CELL, y * _CELL, min((x + w) * _CELL, W), min((y + h) * _CELL, H)
-        # Into the rolling frame: lines (r) along the rolling axis, c across.
-        boxes.append([v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1])
-    Hr, Wr = (H, W) if roll_rows else (W, H)
-    boxes = _merge_boxes(boxes, max_gap)
-    out = []
-    for r0, r1, c0, c1 in boxes:
-        size = max(r1 - r0, c1 - c0)
-        pad_c = 6
-        pad_r = 6 + int(0.25 * size)  # dark caps of the disc along the rolling axis
-        out.append((max(r0 - pad_r, 0), min(r1 + pad_r, Hr), max(c0 - pad_c, 0), min(c1 + pad_c, Wr)))
-    return _merge_boxes([list(b) for b in out], 0)
 
 
 def _merge_boxes(boxes, max_gap):
@@ -848,11 +802,23 @@ def _merge_boxes(boxes, max_gap):
     return [tuple(int(v) for v in b) for b in boxes]
 
 
-def _noise_threshold(img, full):
-    """Background level, noise sigma and candidate threshold from a sparse sample."""
-    H, W = img.shape
-    step = max(1, int(math.sqrt(H * W / 8000.0)))
-    s = img[::step, ::step].ravel()
+def _windows(blobs, roll_rows: bool, shape_rf, max_gap: int):
+    """Analysis windows (rolling frame: r0, r1, c0, c1) from the blobs' boxes (image v0, v1, u0, u1)."""
+    Hr, Wr = shape_rf
+    boxes = [[v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1] for v0, v1, u0, u1, _ in blobs]
+    boxes = _merge_boxes(boxes, max_gap)
+    out = []
+    for r0, r1, c0, c1 in boxes:
+        size = max(r1 - r0, c1 - c0)
+        pad_c = 6
+        pad_r = 6 + int(0.25 * size)  # dark caps of the disc along the rolling axis
+        out.append((max(r0 - pad_r, 0), min(r1 + pad_r, Hr), max(c0 - pad_c, 0), min(c1 + pad_c, Wr)))
+    return _merge_boxes([list(b) for b in out], 0)
+
+
+def _noise_threshold(s, full):
+    """Background level, noise sigma and candidate threshold from a sparse grey sample ``s``."""
+    s = s.ravel()
     n = s.size
     k5, k30 = int(0.05 * (n - 1)), int(0.30 * (n - 1))
     part = np.partition(s, (k5, k30))
@@ -864,40 +830,281 @@ def _noise_threshold(img, full):
     return bg, sigma, bg + max(8.0 * sigma, floor), floor
 
 
+# ------------------------------------------------------------- one window, both paths
+
+
+def _contiguous_profile(lev, nv, rows):
+    """A line profile on consecutive lines (missing ones interpolated, weight 0)."""
+    r0 = int(rows[0])
+    n = int(rows[-1]) - r0 + 1
+    if n == rows.size:
+        return np.asarray(lev, np.float64), np.asarray(nv, np.float64), r0
+    p = np.interp(np.arange(r0, r0 + n), rows, lev)
+    w = np.zeros(n)
+    w[rows - r0] = nv
+    return p, w, r0
+
+
+def _disc_stripes(m, p_max):
+    """Stripe evidence and period for a sharp disc (``_measure`` result, updated in place).
+
+    A disc whose edge-time fit is precise (at least 6 edges, standard error under 0.3 %
+    of the period) keeps it: on flat, sharp discs that fit is exact to ~1e-4.
+    Otherwise the disc's line profile also goes through
+    :func:`vlp_sim.stripes.measure_stripes`, and the estimate with the smaller standard
+    error is kept.
+    """
+    lev, nv, rows = m["profile"]
+    m["fit"] = None
+    m["contrast"] = math.nan
+    m["phase_line"] = math.nan
+    edge = m["period"] > 0
+    if edge and m["n_edges"] >= 6 and m["period_se"] <= 3e-3 * m["period"]:
+        m["beacon"], m["period_std"], m["phase_line"] = True, m["period_se"], m["rise"]
+        m["contrast"] = float(np.clip(1.0 - np.min(lev) / max(m["level"], 1e-12), 0.0, 1.0))
+        return m
+    fit = None
+    if rows.size >= 8:
+        p, w, r0 = _contiguous_profile(lev, nv, rows)
+        fit = measure_stripes(np.maximum(p, 0.0), w, p_max=p_max,
+                              period_guess=m["period"] if edge else None)
+    m["fit"] = fit
+    if fit is not None:
+        m["contrast"] = fit.contrast
+    harmonic = luminaire.is_beacon(fit) and _stripe_quality(fit) >= 0.3
+    if edge and m["quality"] >= 0.5:
+        # Edges repeat on a well-fitted disc: a beacon. Its period is the better
+        # determined of the two estimates.
+        m["beacon"] = True
+        se = m["period_se"] if math.isfinite(m["period_se"]) else 0.25 * m["period"]
+        if harmonic and fit.period_std < se:
+            m["period"], m["period_std"], m["phase_line"] = fit.period, fit.period_std, fit.phase + r0
+        else:
+            m["period_std"], m["phase_line"] = se, m["rise"]
+        return m
+    if harmonic:
+        m["beacon"] = True
+        m["period"], m["period_std"], m["phase_line"] = fit.period, fit.period_std, fit.phase + r0
+        m["duty"] = min(max(fit.duty, 0.0), 1.0) if m["n_edges"] < 3 else m["duty"]
+        m["conf"] = m["quality"] * 0.95 * _stripe_quality(fit) * (0.5 if m["touch"] else 1.0)
+        return m
+    m["period"] = 0.0
+    m["period_std"] = 0.0
+    # No period. Stripes are seen when a line inside the disc falls below 30 % of the
+    # disc's level between lines above 70 % (a dark stripe), or when the level steps
+    # between those within a few lines (an exposure ramp); a steady lamp's shading
+    # towards its rim does neither.
+    rel = lev / max(m["level"], 1e-12)
+    m["beacon"] = bool(m["striped"] and m["rim_quality"] >= 0.5 and (_dark_stripe(rel) or _sharp_step(rel)))
+    if not m["beacon"]:
+        m["conf"] = min(m["conf"], _NON_BEACON_MAX)
+    return m
+
+
+def _dark_stripe(rel):
+    """A sample under 0.3 between two samples over 0.7."""
+    hi = np.flatnonzero(rel >= 0.7)
+    return bool(hi.size >= 2 and np.any(rel[hi[0]:hi[-1] + 1] < 0.3))
+
+
+def _sharp_step(rel, max_lines=6):
+    """A step between under 0.2 and over 0.8 within ``max_lines`` samples (an exposure
+    ramp of a few lines, not a shading over tens)."""
+    lo = np.flatnonzero(rel <= 0.2)
+    hi = np.flatnonzero(rel >= 0.8)
+    if lo.size == 0 or hi.size == 0:
+        return False
+    # Nearest low sample to each high one.
+    j = np.searchsorted(lo, hi)
+    d = np.full(hi.size, np.inf)
+    ok = j < lo.size
+    d[ok] = lo[j[ok]] - hi[ok]
+    ok = j > 0
+    d[ok] = np.minimum(d[ok], hi[ok] - lo[j[ok] - 1])
+    return bool(d.min() <= max_lines)
+
+
+def _stripe_quality(fit):
+    """In (0, 1]: how firmly the fitted stripes fix a period (contrast, fit, standard error)."""
+    rel = fit.period_std / fit.period
+    return (min(fit.contrast / 0.6, 1.0) * min(fit.r2 / 0.8, 1.0) * min(fit.cycles / 2.5, 1.0)
+            / (1.0 + (rel / 0.02) ** 2))
+
+
+def _from_luminaire(lum, r0, c0, shape_rf):
+    """A luminaire (:func:`vlp_sim.luminaire.analyse_window`) as a detection record."""
+    fit = lum["fit"]
+    Hr, Wr = shape_rf
+    gc, gr = lum["c"] + c0, lum["r_"] + r0
+    touch = bool(lum["touch"] or gc - lum["ext_c"] < 0.5 or gc + lum["ext_c"] > Wr - 1.5
+                 or gr - lum["ext_r"] < 0.5 or gr + lum["ext_r"] > Hr - 1.5)
+    beacon = lum["beacon"]
+    r = lum["radius"]
+    # Outline quality from the centre's standard error: the ellipse's radial rms over
+    # the square root of half its chord ends; the core's centroid (too few chord
+    # ends) is taken as good to a third of the radius.
+    if math.isfinite(lum["outline_rms"]) and lum["n_outline"] >= 6:
+        centre_se = max(lum["outline_rms"], 0.1) * math.sqrt(2.0 / lum["n_outline"])
+    else:
+        centre_se = 0.3 * r
+    geo = 1.0 / (1.0 + (centre_se / 1.0) ** 2)
+    conf = 0.95 * geo * (_stripe_quality(fit) if beacon else 1.0)
+    if touch:
+        conf *= 0.5
+    if not beacon:
+        conf = min(conf, _NON_BEACON_MAX)
+    return {"c": gc, "r_": gr, "ext_c": lum["ext_c"], "ext_r": lum["ext_r"],
+            "area": lum["area"], "stripes": lum["stripes"],
+            "duty": min(max(fit.duty, 0.0), 1.0) if fit is not None else 1.0,
+            "period": fit.period if beacon else 0.0, "period_std": fit.period_std if beacon else 0.0,
+            "conf": conf, "touch": touch, "radius": r, "quality": geo, "level": lum["peak"],
+            "beacon": beacon, "contrast": fit.contrast if fit is not None else 0.0,
+            "phase_line": lum["phase_line"] + r0 if beacon else math.nan, "method": "envelope", "fit": fit}
+
+
+def _window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_max):
+    """Detections of one window: sharp discs, and luminaire envelopes where discs do not explain it."""
+    r0, r1, c0, c1 = box
+    roi = frame.crop_grey(r0, r1, c0, c1) if roll_rows else np.ascontiguousarray(frame.crop_grey(c0, c1, r0, r1).T)
+    if roi.shape[0] < 2 or roi.shape[1] < 3 or not float(roi.max()) > thr:
+        return []
+    ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
+    bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
+    discs, resid = _analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg)
+    for m in discs:
+        _disc_stripes(m, p_max)
+    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and resid < _PEEL_FRACTION * max(
+            m["level"] for m in discs):
+        # Sharp striped discs explain the window's light (renders, clean cameras): the
+        # envelope path would find the same LEDs, less precisely.
+        return discs
+    lums = luminaire.analyse_window(roi, bg, sigma, floor, p_max=p_max, d_min=d_min, d_max=d_max,
+                                    edge_valid=(c0 > 0, c1 < shape_rf[1]))
+    out, used = [], set()
+    for lum in lums:
+        lc, lr = lum["c"] + c0, lum["r_"] + r0
+        if lum["rejected"]:
+            # Not a luminaire (a streak, a lit edge): the discs inside it are its
+            # fragments, unless they are sharp and cover most of it (LEDs in a row
+            # along the rolling axis, joined by the stripe fill).
+            bx0, by0, bx1, by1 = lum["core_box"]
+            ins = [i for i, m in enumerate(discs)
+                   if bx0 - 2 <= m["c"] - c0 <= bx1 + 2 and by0 - 2 <= m["r_"] - r0 <= by1 + 2]
+            if ins and _coverage(lum["core"], (bx0 + c0, by0 + r0), [discs[i] for i in ins]) < 0.7:
+                used.update(ins)
+            continue
+        inside = [i for i, m in enumerate(discs)
+                  if math.hypot(m["c"] - lc, m["r_"] - lr) < max(lum["radius"], m["radius"]) + 2.0]
+        good = [i for i in inside if discs[i]["quality"] >= 0.5
+                or (discs[i]["touch"] and discs[i]["rim_quality"] >= 0.5)]
+        used.update(inside)
+        if len(good) >= 2:
+            # Two LEDs close together along the rolling axis, joined by the stripe fill.
+            out.extend(discs[i] for i in good)
+        elif len(good) == 1 and 0.6 <= discs[good[0]]["radius"] / max(lum["radius"], 1e-9) <= (
+                math.inf if discs[good[0]]["touch"] else 1.6):
+            # (At the image border the envelope sees only the visible part.)
+            m = discs[good[0]]
+            if not m["beacon"] and lum["beacon"]:
+                # The disc's own profile missed the stripes the luminaire's support shows.
+                fit = lum["fit"]
+                m.update(beacon=True, period=fit.period, period_std=fit.period_std, contrast=fit.contrast,
+                         phase_line=lum["phase_line"] + r0, fit=fit,
+                         conf=m["quality"] * 0.95 * _stripe_quality(fit) * (0.5 if m["touch"] else 1.0))
+            out.append(m)
+        else:
+            out.append(_from_luminaire(lum, r0, c0, shape_rf))
+    out.extend(m for i, m in enumerate(discs) if i not in used)
+    for m in out:
+        if m.get("method") == "disc" and not m["beacon"]:
+            m["isolated"] = _isolated(frame, roll_rows, bg, m)
+    return out
+
+
+def _coverage(core, origin, discs):
+    """Fraction of the pixels of ``core`` (bool mask at ``origin`` = (c, r), rolling frame) inside ``discs``."""
+    cov = np.zeros(core.shape, np.uint8)
+    for m in discs:
+        if m["rim_quality"] < 0.5:
+            continue
+        centre = (int(round((m["c"] - origin[0]) * 16)), int(round((m["r_"] - origin[1]) * 16)))
+        cv2.circle(cov, centre, int(round(m["radius"] * 16)), 1, thickness=-1, shift=4)
+    n = int(np.count_nonzero(core))
+    return float(np.count_nonzero(cov.view(bool) & core)) / n if n else 0.0
+
+
+def _isolated(frame, roll_rows, bg, m):
+    """Whether a disc stands out from its surroundings: a ring from 1.25 to 1.5 radii (+1 to
+    +3 px) around it stays under a quarter of its level. A lamp does; a corner of a lit
+    wall or window, which a disc fit can also match, does not. At least a fifth of the
+    ring must lie in the frame."""
+    c, r, rad = m["c"], m["r_"], m["radius"]
+    cx, cy = (c, r) if roll_rows else (r, c)
+    r_in, r_out = 1.25 * rad + 1.0, 1.5 * rad + 3.0
+    x0, x1 = max(int(cx - r_out), 0), min(int(cx + r_out) + 2, frame.W)
+    y0, y1 = max(int(cy - r_out), 0), min(int(cy + r_out) + 2, frame.H)
+    if x1 <= x0 or y1 <= y0:
+        return False
+    yy, xx = np.ogrid[y0:y1, x0:x1]
+    d2 = (xx - cx) ** 2 + (yy - cy) ** 2
+    ring = (d2 >= r_in * r_in) & (d2 <= r_out * r_out)
+    if ring.sum() < 0.2 * math.pi * (r_out * r_out - r_in * r_in):
+        return False
+    return float(frame.crop_grey(y0, y1, x0, x1)[ring].mean()) - bg < 0.25 * m["level"]
+
+
+def _keep(m):
+    """Whether a detection is reported: beacons with a fitted outline; steady lights only as sharp discs."""
+    if m.get("method") == "disc":
+        # A short arc fixes a disc poorly (low quality); at the image border that is
+        # expected, elsewhere it is a fragment of something larger.
+        if m["beacon"]:
+            return m["rim_quality"] >= 0.3 and (m["quality"] >= 0.3 or m["touch"])
+        return m["quality"] >= 0.5 and m.get("isolated", False)
+    # Without a sharp outline a luminaire counts only when its stripes are clear.
+    return bool(m["beacon"]) and m["conf"] >= _ENVELOPE_MIN_CONF
+
+
 # ------------------------------------------------------------------------- public
 
 
-def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_px: float = 10,
-                max_diameter_px: float = 800, threshold: float | None = None) -> list[LedObservation]:
+def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_px: float = 10,
+                max_diameter_px: float = 2500, threshold: float | None = None) -> list[LedObservation]:
     """Find the LED images of a rolling-shutter frame and measure their stripes.
 
     Parameters
     ----------
     image : ndarray
         Grey (H x W) or BGR / BGRA (H x W x 3 / 4) frame: uint8, uint16, or float32 /
-        float64 scaled to [0, 1]. Renderer output and camera frames alike (JPEG noise,
-        blooming, saturation and uneven LED brightness are tolerated).
-    rolling_axis : {"rows", "columns"}
+        float64 scaled to [0, 1]. Renders and camera photos alike: JPEG, colour
+        casts, blooming, saturated cores, soft-edged and peaked luminaires, uneven
+        LED brightness.
+    rolling_axis : {"auto", "rows", "columns"}
         ``"rows"``: each image row is read at one time, stripes are horizontal bands;
         ``"columns"``: each column is, stripes are vertical (transpose semantics: the
-        results are those of the transposed image, transposed back).
+        results are those of the transposed image, transposed back). ``"auto"``
+        (default): found from the stripes (:func:`vlp_sim.candidates.vote_axis`),
+        ``"rows"`` when the frame shows none; each observation says which was used.
     min_diameter_px, max_diameter_px : float
-        Range of fitted disc diameters (px) kept.
+        Range of fitted diameters (px) kept. The search runs on a copy reduced so
+        that an LED of ``min_diameter_px`` (at least 10 px) still spans 2.5 pixels.
     threshold : float, optional
         Absolute candidate threshold in image units (DN, or [0, 1] for floats). By
         default ``background + max(8 sigma, 4 % of full scale)`` from a sparse sample
         of the frame (full scale: 255, the smallest of 2^{8,10,12,14,16}-1 holding a
-        uint16 frame's maximum, or 1.0). Only the search uses it: bands are always
-        cut at half of each LED's own bright level.
+        uint16 frame's maximum, or 1.0). Only the search uses it: windows whose
+        pixels all stay at or below it are skipped, and outlines are always cut at
+        half of each luminaire's own level.
 
     Returns
     -------
     list of LedObservation
-        Sorted by (v, u) of the centre. Regions with a soft rim (specular
-        reflections, walls lit by an LED, striped or not) and regions outside the
-        diameter range are dropped; other regions that are probably not LEDs, such as
-        a sharp unstriped disc too large to fit in one bright stripe, are kept with a
-        confidence below 0.3 (see :class:`LedObservation`).
+        Sorted by (v, u) of the centre. One per luminaire: the bands of one LED, its
+        glow and the reflections that repeat its stripes are one detection. Steady
+        (unmodulated) lights are reported only when they are sharp discs, flagged
+        ``is_beacon=False`` with a confidence below 0.5 and no period; soft unstriped
+        regions (reflections, lit walls) and regions outside the diameter range are
+        dropped.
 
     Raises
     ------
@@ -905,36 +1112,51 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_p
         Empty array, wrong number of dimensions or channels, unsupported dtype,
         non-finite float values, or bad parameters.
     """
-    if rolling_axis not in ("rows", "columns"):
-        raise VlpSimError(f"detect_leds: rolling_axis must be 'rows' or 'columns', got {rolling_axis!r}")
+    if rolling_axis not in ("auto", "rows", "columns"):
+        raise VlpSimError(f"detect_leds: rolling_axis must be 'auto', 'rows' or 'columns', got {rolling_axis!r}")
     try:
         d_min, d_max = float(min_diameter_px), float(max_diameter_px)
     except (TypeError, ValueError):
         raise VlpSimError("detect_leds: min_diameter_px and max_diameter_px must be numbers") from None
     if not (math.isfinite(d_min) and math.isfinite(d_max) and 0 <= d_min <= d_max):
         raise VlpSimError(f"detect_leds: need 0 <= min_diameter_px <= max_diameter_px, got {d_min}, {d_max}")
-    img, full = _as_grey(image)
-    H, W = img.shape
-    if H < 2 or W < 2:
-        return []
-    bg, sigma, thr, floor = _noise_threshold(img, full)
     if threshold is not None:
         try:
-            thr = float(threshold)
+            thr_user = float(threshold)
         except (TypeError, ValueError):
             raise VlpSimError(f"detect_leds: threshold must be a number, got {threshold!r}") from None
-        if not math.isfinite(thr):
+        if not math.isfinite(thr_user):
             raise VlpSimError(f"detect_leds: threshold must be finite, got {threshold!r}")
+    frame = Frame(image)
+    H, W = frame.H, frame.W
+    if H < 2 or W < 2:
+        return []
+    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full)
+    if threshold is not None:
+        thr = thr_user
         floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
     floor = max(floor, 4.0 * sigma)
-    roll_rows = rolling_axis == "rows"
-    A = img if roll_rows else img.T
-    shape_rf = A.shape
+    s = reduction_factor(H, W, d_min)
+    R = frame.reduced(s)
+    # Averaging over s x s pixels dilutes a striped LED to about its duty times its
+    # level (and the noise by s): search the reduced copy at a lower threshold.
+    thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
+    blobs = find_blobs(R, thr_r, s, H, W)
+    if not blobs:
+        return []
+    axis = rolling_axis if rolling_axis != "auto" else vote_axis(frame, blobs, bg)
+    roll_rows = axis == "rows"
+    shape_rf = (H, W) if roll_rows else (W, H)
     max_gap = int(min(_MAX_DARK_GAP, d_max))
     found = []
-    for box in _candidates(img, thr, roll_rows, max_gap):
-        found.extend(_analyse_window(A, box, shape_rf, floor, d_min, d_max))
-    found = _dedupe(found)
+    for box in _windows(blobs, roll_rows, shape_rf, max_gap):
+        found.extend(_window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX))
+    found = [m for m in _dedupe(found) if _keep(m)]
+    for m in found:
+        m.setdefault("period_std", 0.0)
+        m.setdefault("phase_line", math.nan)
+        m["period"] = m["period"] if m["beacon"] else 0.0
+    found = luminaire.suppress_glow(found)
     obs = []
     Hr, Wr = shape_rf
     for m in found:
@@ -948,13 +1170,38 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "rows", *, min_diameter_p
             center, bbox = (c, r), (c0, rr0, c1, rr1)
         else:
             center, bbox = (r, c), (rr0, c0, rr1, c1)
+        beacon = bool(m["beacon"])
+        contrast = m.get("contrast", math.nan)
         obs.append(LedObservation(
             center_px=(float(center[0]), float(center[1])), bbox=tuple(int(b) for b in bbox),
             area_px=float(m["area"]), bright_stripes=int(m["stripes"]), duty_ratio=float(m["duty"]),
-            stripe_period_rows=float(m["period"]), confidence=float(m["conf"]),
-            touches_border=bool(m["touch"]), radius_px=float(m["radius"])))
+            stripe_period_rows=float(m["period"]), confidence=float(min(max(m["conf"], 0.0), 1.0)),
+            touches_border=bool(m["touch"]), radius_px=float(m["radius"]), rolling_axis=axis,
+            period_std_rows=float(m["period_std"]) if beacon and m["period"] > 0 else 0.0,
+            is_beacon=beacon, stripe_contrast=float(contrast) if math.isfinite(contrast) else 0.0,
+            mean_bgr=_mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
     obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
     return obs
+
+
+def _mean_bgr(frame, bbox, center, m):
+    """Mean B, G, R of the luminaire's lit pixels: inside its outline, above half its level."""
+    u0, v0, u1, v1 = bbox
+    px = frame.crop(v0, v1 + 1, u0, u1 + 1)
+    if px.size == 0:
+        return (0.0, 0.0, 0.0)
+    grey = cv2.cvtColor(px, cv2.COLOR_BGR2GRAY) if px.ndim == 3 else px
+    yy, xx = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+    rad = max(m["radius"], 1.0)
+    inside = (xx - center[0]) ** 2 + (yy - center[1]) ** 2 <= rad * rad
+    lit = inside & (grey > 0.5 * float(grey[inside].max() if inside.any() else grey.max()))
+    if not lit.any():
+        lit = inside if inside.any() else np.ones(grey.shape, bool)
+    if px.ndim == 3:
+        mean = px[lit].mean(axis=0)
+        return (float(mean[0]), float(mean[1]), float(mean[2]))
+    g = float(px[lit].mean())
+    return (g, g, g)
 
 
 def _dedupe(found):

@@ -1,0 +1,202 @@
+"""Where to look for LEDs in a frame (used by :mod:`vlp_sim.detection`, DESIGN.md section 6, step 1).
+
+A module of its own so that :mod:`vlp_sim.detection` keeps to measuring LEDs: this
+one validates the frame, reads it only where needed, finds candidate regions on a
+reduced copy and votes on the readout direction.
+
+- :class:`Frame` holds the caller's array as it is (grey or BGR/BGRA, uint8,
+  uint16, float): grey crops are converted on demand, so a 33.6 MP colour photo is
+  never converted to grey as a whole.
+- :meth:`Frame.reduced` averages it down by ``s`` (a power of two) with successive
+  2x2 ``cv2.INTER_AREA`` steps (OpenCV's fast path: about one threshold pass over
+  the frame in all, where one direct 4x or 8x area resize costs 1.2-5 passes), and
+  converts only the reduced copy to grey. Averaging, not sampling: stripes of any
+  period average to their duty times the LED's level instead of aliasing away.
+- :func:`find_blobs` lists the connected regions of the reduced copy above a
+  threshold, as boxes in full-resolution pixels.
+- :func:`vote_axis` finds the readout direction from the stripes: within the
+  brightest blobs, the summed absolute differences between neighbouring pixels
+  along v and along u (:func:`vlp_sim.luminaire.axis_gradients`). Stripes lie across
+  the rolling axis, so a striped LED varies far more along it; round unstriped
+  lights vote about equally both ways, and each blob's vote is weighted by its
+  peak level so that the lamps, not the dimly lit room, decide.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .config import VlpSimError
+from .luminaire import axis_gradients
+
+__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor"]
+
+#: A vote needs the stripe direction to dominate by this factor; else "rows".
+AXIS_MARGIN = 1.3
+
+
+class Frame:
+    """A validated frame, read lazily.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey (H x W), H x W x 1, BGR (H x W x 3) or BGRA (H x W x 4); uint8, uint16,
+        float32 or float64 (floats scaled to [0, 1]).
+
+    Attributes
+    ----------
+    H, W : int
+        Frame size (px).
+    full : float
+        Full scale: 255, the smallest of 2^{8,10,12,14,16} - 1 holding a uint16
+        frame's maximum, or 1.0 for floats.
+    colour : bool
+        Whether the frame has colour channels (BGR order, alpha ignored).
+
+    Raises
+    ------
+    VlpSimError
+        Not an array, empty, wrong number of dimensions or channels, unsupported
+        dtype, non-finite float values.
+    """
+
+    def __init__(self, image):
+        if not isinstance(image, np.ndarray):
+            raise VlpSimError(f"detect_leds: image must be a numpy array, got {type(image).__name__}")
+        if image.size == 0:
+            raise VlpSimError(f"detect_leds: image is empty (shape {image.shape})")
+        if image.ndim not in (2, 3):
+            raise VlpSimError(f"detect_leds: image must be 2-D (grey) or 3-D (H x W x 3 BGR), got shape {image.shape}")
+        if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
+            raise VlpSimError(f"detect_leds: a 3-D image needs 1, 3 (BGR) or 4 (BGRA) channels, got {image.shape[2]}")
+        dt = image.dtype
+        if dt not in (np.uint8, np.uint16, np.float32, np.float64):
+            raise VlpSimError(f"detect_leds: unsupported dtype {dt} (use uint8, uint16, float32 or float64)")
+        img = image
+        if dt.kind == "f":
+            if not np.isfinite(img).all():
+                raise VlpSimError("detect_leds: float image contains NaN or infinite values")
+            if dt == np.float64:
+                img = img.astype(np.float32)
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[:, :, 0]
+        if img.ndim == 3 and img.shape[2] == 4:
+            img = img[:, :, :3]
+        if img.ndim == 2 and img.strides[1] != img.itemsize:
+            # cv2 needs each line contiguous (a column-strided view would be rejected).
+            img = np.ascontiguousarray(img)
+        if img.ndim == 3 and (img.strides[2] != img.itemsize or img.strides[1] != 3 * img.itemsize):
+            img = np.ascontiguousarray(img)
+        self.img = img
+        self.colour = img.ndim == 3
+        self.H, self.W = img.shape[:2]
+        if img.dtype == np.uint8:
+            self.full = 255.0
+        elif img.dtype == np.uint16:
+            # 16-bit containers often hold 10/12/14-bit codes: take the smallest usual
+            # ADC depth that holds the frame's maximum, so noise floors scale with it.
+            m = float(img.max())
+            self.full = next(float(2 ** b - 1) for b in (8, 10, 12, 14, 16) if m <= 2 ** b - 1)
+        else:
+            self.full = 1.0
+
+    def _grey(self, a: np.ndarray) -> np.ndarray:
+        if a.ndim == 2:
+            return a
+        return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2GRAY)
+
+    def sample(self, n: int = 8000) -> np.ndarray:
+        """About ``n`` grey pixels on a regular grid (for noise statistics)."""
+        step = max(1, int(math.sqrt(self.H * self.W / float(n))))
+        return self._grey(self.img[::step, ::step])
+
+    def crop_grey(self, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+        """Grey float32 copy of rows v0:v1, columns u0:u1 (image units)."""
+        return self._grey(self.img[v0:v1, u0:u1]).astype(np.float32)
+
+    def crop(self, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+        """The frame's own pixels (grey or BGR) of rows v0:v1, columns u0:u1, as float32."""
+        return self.img[v0:v1, u0:u1].astype(np.float32)
+
+    def reduced(self, s: int) -> np.ndarray:
+        """Grey copy averaged down by ``s`` (a power of two; 1 = the grey frame itself)."""
+        a = self.img
+        while s > 1 and a.shape[0] >= 2 and a.shape[1] >= 2:
+            h, w = a.shape[0] // 2, a.shape[1] // 2
+            a = cv2.resize(a[:2 * h, :2 * w], (w, h), interpolation=cv2.INTER_AREA)
+            s //= 2
+        return self._grey(a)
+
+
+def reduction_factor(H: int, W: int, d_min: float) -> int:
+    """Power of two by which to reduce an H x W frame for the search.
+
+    Small frames (under 0.25 MP) are searched as they are; larger ones are reduced
+    while the reduced copy keeps at least 0.06 MP and an LED of the smallest diameter
+    (at least 10 px) still spans 2.5 reduced pixels.
+    """
+    if H * W < 250_000:
+        return 1
+    s = 1
+    d = max(float(d_min), 10.0)
+    while s < 16 and H * W / (4 * s * s) >= 60_000 and d / (2 * s) >= 2.5:
+        s *= 2
+    return s
+
+
+def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int = 600) -> list:
+    """Connected regions of the reduced frame above ``thr``.
+
+    Returns
+    -------
+    list of (v0, v1, u0, u1, peak)
+        Boxes in full-resolution pixels (half-open, clipped to the frame), each
+        padded by one reduced pixel, and the region's peak in ``R`` (image units);
+        the ``max_blobs`` brightest when there are more.
+    """
+    if R.dtype == np.uint8:
+        mask = cv2.threshold(R, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
+    else:
+        mask = cv2.compare(R, float(thr), cv2.CMP_GT)
+    if not cv2.countNonZero(mask):
+        return []
+    if s > 1:
+        # Join regions one reduced pixel apart (a band and its neighbour).
+        mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    if n <= 1:
+        return []
+    Rf = R if R.dtype == np.float32 else R.astype(np.float32)
+    out = []
+    for k, (x, y, w, h, _) in enumerate(stats[1:].tolist(), start=1):
+        peak = float(cv2.minMaxLoc(Rf[y:y + h, x:x + w], (lab[y:y + h, x:x + w] == k).view(np.uint8))[1])
+        v0, v1 = max((y - 1) * s, 0), min((y + h + 1) * s, H)
+        u0, u1 = max((x - 1) * s, 0), min((x + w + 1) * s, W)
+        out.append((v0, v1, u0, u1, peak))
+    if len(out) > max_blobs:
+        out.sort(key=lambda b: -b[4])
+        out = out[:max_blobs]
+    return out
+
+
+def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
+    """Readout direction from the stripes of the ``k`` brightest blobs (module docstring)."""
+    if not blobs:
+        return "rows"
+    gv_t = gu_t = 0.0
+    for v0, v1, u0, u1, peak in sorted(blobs, key=lambda b: -b[4])[:k]:
+        if v1 - v0 < 3 or u1 - u0 < 3:
+            continue
+        gv, gu = axis_gradients(frame.crop_grey(v0, v1, u0, u1))
+        tot = gv + gu
+        if tot <= 0:
+            continue
+        w = max(peak - bg, 0.0)
+        gv_t += w * gv / tot
+        gu_t += w * gu / tot
+    if gu_t > AXIS_MARGIN * gv_t:
+        return "columns"
+    return "rows"

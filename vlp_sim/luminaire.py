@@ -1,0 +1,401 @@
+"""Luminaires that are not sharp discs: real lamps in camera photos (used by :mod:`vlp_sim.detection`).
+
+A module of its own because :mod:`vlp_sim.detection` holds the sharp-disc path
+(exact chord-end circle fits for rendered LEDs) and is long already; what real
+photos need on top of it lives here: a search on a reduced image, the readout
+direction found from the stripes, luminaires segmented on their brightness
+envelope, and the glow test.
+
+Real luminaires are rarely flat discs: bulbs have a saturated core whose
+brightness falls over tens of lines into a soft glow that still carries the
+stripes, diffusers vignette, JPEG and demosaicking add blocks and colour, and
+lamps light the fixture around them. Per window of the frame (in the rolling
+frame, where readout lines are rows and stripes horizontal):
+
+1. **Fill the stripes.** A grey closing along the lines' normal (the rolling axis)
+   with a structuring element one stripe period long (from the window's own line
+   profile, :func:`vlp_sim.stripes.measure_stripes`) fills the dark stripes with the
+   level of the bright ones around them: the luminaire's brightness envelope.
+2. **Segment.** The brightest envelope peak not explained yet, the envelope's
+   component above half of that peak (the luminaire's *core*), and its component
+   above 5 % (its *support*, glow included); repeated, for dimmer luminaires, while
+   the next peak reaches 20 % of the first.
+3. **Outline.** On the lines that are fully on (their level within 20 % of the
+   envelope), the sub-pixel crossings of half the peak are the outline's chord
+   ends; an ellipse (``cv2.fitEllipseDirect``, one pass of outlier rejection) through
+   them gives the centre of the luminaire's image, its size and its shape. Lines in
+   dark stripes are not used, so a stripe phase that hides a cap does not pull the
+   centre. When too few chord ends exist, the core's centroid is used instead.
+4. **Stripes.** The line profile over the support (each line's mean over the middle
+   half of its chord) goes to :func:`vlp_sim.stripes.measure_stripes`: envelope
+   normalisation, period, its standard error and the evidence of modulation.
+
+A luminaire is a *beacon* (modulated) when the fitted stripes have a contrast of at
+least 0.4 (in units of the envelope), explain at least half of the profile's
+variance, span at least 1.5 periods, fix the period to 5 % (standard error) and run
+straight across it (the stripes on the two halves of its lines correlate by 0.6 or
+more: texture and lit structures do not).
+
+:func:`suppress_glow` then drops beacons that are the glow or a reflection of a
+brighter one: dimmer than 35 % of it, within three radii, with the same period
+(within 3 %) and the same stripe phase (within 0.15 of a period). Light reflected
+by a fixture is read on the same lines at the same time as the lamp itself, so its
+stripes continue the lamp's exactly; a second LED on the same frequency would have
+to be in phase with the first to be mistaken for its glow.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .stripes import StripeFit, measure_stripes, upper_envelope
+
+__all__ = ["analyse_window", "axis_gradients", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
+           "BEACON_CYCLES"]
+
+#: Least fitted stripe contrast (envelope units) of a modulated luminaire.
+BEACON_CONTRAST = 0.4
+#: Least fraction of the profile's variance the stripes must explain.
+BEACON_R2 = 0.5
+#: Fewest periods the profile must span.
+BEACON_CYCLES = 1.5
+#: Largest relative standard error of the period.
+BEACON_REL_STD = 0.05
+
+_SUPPORT = 0.05        # support: envelope above this fraction of the luminaire's peak
+_ON_LINE = 0.8         # a line is "on" when its level is within 20 % of the envelope's
+_PEEL = 0.2            # dimmer luminaires in a window down to this fraction of the first
+_GLOW_LEVEL = 0.35     # glow: dimmer than this fraction of a brighter beacon ...
+_GLOW_DIST = 3.0       # ... within this many radii (sum of both) ...
+_GLOW_PERIOD = 0.03    # ... same period within 3 % ...
+_GLOW_PHASE = 0.15     # ... and same phase within 0.15 period
+#: Least correlation of the stripes on the two halves of the luminaire's lines.
+COHERENCE = 0.6
+#: Most elongated core (major / minor axis) taken for a luminaire; a disc seen
+#: 70 degrees off axis is 1:2.9.
+MAX_ASPECT = 4.0
+
+
+def is_beacon(fit: StripeFit | None) -> bool:
+    """Whether fitted stripes are evidence of a modulated light (module docstring)."""
+    return bool(fit is not None and fit.contrast >= BEACON_CONTRAST and fit.r2 >= BEACON_R2
+                and fit.cycles >= BEACON_CYCLES and fit.period_std <= BEACON_REL_STD * fit.period)
+
+
+def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
+    """Summed absolute differences between neighbouring pixels along v and along u.
+
+    Stripes lie across the rolling axis, so a striped luminaire has far more
+    variation along it than across it; a round, unstriped one has about as much
+    along both. Returns ``(g_v, g_u)`` (image units times pixels).
+    """
+    g = grey.astype(np.float32, copy=False)
+    if g.shape[0] < 2 or g.shape[1] < 2:
+        return 0.0, 0.0
+    gv = float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1))
+    gu = float(cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1))
+    return gv, gu
+
+
+def line_profile_fit(A: np.ndarray, noise: float, p_max: float) -> StripeFit | None:
+    """Stripes of a window's line-maximum profile (used to size the stripe fill)."""
+    sm = cv2.blur(A, (5, 1)) if A.shape[1] >= 5 else A
+    m = sm.max(axis=1)
+    mx = float(m.max())
+    if not mx > 0:
+        return None
+    lines = np.flatnonzero(m > max(_SUPPORT * mx, 3.0 * noise))
+    if lines.size < 8:
+        return None
+    return measure_stripes(m[lines[0]:lines[-1] + 1], p_max=p_max)
+
+
+def _ellipse(points: np.ndarray):
+    """Direct least-squares ellipse with one pass of outlier rejection.
+
+    Returns
+    -------
+    (cx, cy, s1, s2, angle_deg, rms) or None
+        Centre (px); half axes ``s1`` along ``angle_deg`` (from +x towards +y) and
+        ``s2`` across it (px), as ``cv2.fitEllipseDirect`` gives them; rms radial
+        residual (px).
+    """
+    pts = points.astype(np.float32)
+    for it in range(2):
+        if pts.shape[0] < 6:
+            return None
+        (cx, cy), (d1, d2), ang = cv2.fitEllipseDirect(pts)
+        s1, s2 = 0.5 * d1, 0.5 * d2
+        if not (min(s1, s2) > 0.5 and math.isfinite(cx) and math.isfinite(cy)):
+            return None
+        th = math.radians(ang)
+        ct, st = math.cos(th), math.sin(th)
+        dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
+        rho = np.sqrt(((dx * ct + dy * st) / s1) ** 2 + ((-dx * st + dy * ct) / s2) ** 2)
+        res = (rho - 1.0) * math.sqrt(s1 * s2)
+        rms = float(np.sqrt(np.mean(res * res)))
+        if it == 0:
+            mad = float(np.median(np.abs(res)))
+            keep = np.abs(res) <= max(3.0 * 1.4826 * mad, 0.5)
+            if keep.all():
+                break
+            pts = pts[keep]
+    return float(cx), float(cy), float(s1), float(s2), float(ang), rms
+
+
+def _coherence(pl, pr, period, ok) -> float:
+    """Correlation of two envelope-normalised half-line profiles (1 = the same stripes)."""
+    if ok.sum() < 6:
+        return math.nan
+    ql = pl / np.maximum(upper_envelope(pl, period), 1e-6)
+    qr = pr / np.maximum(upper_envelope(pr, period), 1e-6)
+    a, b = ql[ok] - ql[ok].mean(), qr[ok] - qr[ok].mean()
+    den = math.sqrt(float(a @ a) * float(b @ b))
+    return float(a @ b) / den if den > 0 else math.nan
+
+
+def _aspect(core) -> float:
+    """Ratio of the major to the minor axis of a mask's second moments."""
+    m = cv2.moments(core.astype(np.uint8), binaryImage=True)
+    if m["m00"] <= 0:
+        return math.inf
+    a, b, c = m["mu20"] / m["m00"], m["mu11"] / m["m00"], m["mu02"] / m["m00"]
+    t = math.sqrt(max(0.25 * (a - c) ** 2 + b * b, 0.0))
+    l1, l2 = 0.5 * (a + c) + t, 0.5 * (a + c) - t
+    return math.sqrt(l1 / l2) if l2 > 1e-9 else math.inf
+
+
+def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_max: float,
+                   d_min: float, d_max: float, edge_valid=(True, True), max_luminaires: int = 6) -> list[dict]:
+    """Luminaires of one window (rolling frame), by their brightness envelope.
+
+    Parameters
+    ----------
+    roi : (h, w) float32
+        The window, readout lines as rows.
+    bg, noise : float
+        Background level and its noise (image units).
+    floor : float
+        Least peak above the background for a luminaire (image units).
+    p_max : float
+        Longest stripe period searched (lines).
+    d_min, d_max : float
+        Range of outline diameters (px) kept.
+    edge_valid : (bool, bool)
+        False where the window's left / right side is the image border.
+
+    Returns
+    -------
+    list of dict
+        Per luminaire, in window coordinates (``c`` across the lines, ``r_`` along):
+        ``c``, ``r_``, ``a``, ``b``, ``angle`` (outline ellipse, px and deg), ``radius``,
+        ``area``, ``ext_c``, ``ext_r`` (half extents), ``peak`` (level above the
+        background), ``fit`` (:class:`~vlp_sim.stripes.StripeFit` or None),
+        ``beacon``, ``phase_line`` (a rising stripe edge, window line), ``stripes``,
+        ``outline_rms`` (px), ``n_outline`` (chord ends used), ``touch``, ``coherence``,
+        ``aspect``, ``core_box`` (x0, y0, x1, y1), ``core`` (its mask) and ``rejected`` (too elongated or
+        outside the diameter range: not a luminaire, but what lies inside it is not one
+        either).
+    """
+    A = roi - np.float32(bg)
+    H, W = A.shape
+    if H < 4 or W < 3:
+        return []
+    f0 = line_profile_fit(A, noise, p_max)
+    P0 = f0.period if (f0 is not None and f0.contrast >= 0.3) else None
+    L = int(math.ceil(P0)) + 2 if P0 is not None else 3
+    F = cv2.morphologyEx(A, cv2.MORPH_CLOSE, np.ones((L, 1), np.uint8)) if L > 1 else A
+    free = np.full((H, W), 255, np.uint8)
+    out = []
+    first = None
+    for _ in range(max_luminaires):
+        _, pk, _, (px, py) = cv2.minMaxLoc(F, free)
+        if not pk > floor:
+            break
+        if first is None:
+            first = pk
+        elif pk < _PEEL * first:
+            break
+        half = cv2.compare(F, 0.5 * pk, cv2.CMP_GT)
+        half &= free
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(half, connectivity=8)
+        k = int(lab[py, px])
+        if k == 0:
+            free[py, px] = 0
+            continue
+        x0, y0, w, h, area = (int(v) for v in stats[k])
+        lum = _luminaire(A, F, lab[y0:y0 + h, x0:x0 + w] == k, x0, y0, pk, noise, P0, p_max, edge_valid)
+        # Blank what this luminaire explains (its support, with a margin) before the
+        # next peak: otherwise its own glow would be found next.
+        sx0, sy0, sx1, sy1 = lum.pop("support_box")
+        free[max(sy0 - 2, 0):sy1 + 3, max(sx0 - 2, 0):sx1 + 3] = 0
+        # Too elongated for a luminaire's image (a streak reflected by a fixture, a lit
+        # edge) or outside the diameter range: kept, flagged, so that the sharp-disc
+        # fragments inside it are not reported either.
+        lum["rejected"] = not (d_min <= 2.0 * lum["radius"] <= d_max) or lum["aspect"] > MAX_ASPECT
+        lum["core_box"] = (x0, y0, x0 + w - 1, y0 + h - 1)
+        lum["core"] = lab[y0:y0 + h, x0:x0 + w] == k
+        out.append(lum)
+    return out
+
+
+def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
+    """Outline and stripes of one luminaire whose core (bool, box at x0, y0) is given."""
+    H, W = A.shape
+    h, w = core.shape
+    # Support: envelope above 5 % of the peak, connected to the core, within a box
+    # around it (the glow of a bulb reaches about as far again as its core).
+    grow_r = max(h, int(2 * P0) if P0 else 0) + 2
+    grow_c = max(w // 2, 2) + 2
+    bx0, bx1 = max(x0 - grow_c, 0), min(x0 + w + grow_c, W)
+    by0, by1 = max(y0 - grow_r, 0), min(y0 + h + grow_r, H)
+    Fb = F[by0:by1, bx0:bx1]
+    sup = cv2.compare(Fb, max(_SUPPORT * pk, 3.0 * noise), cv2.CMP_GT)
+    _, slab = cv2.connectedComponents(sup, connectivity=8)
+    cy_, cx_ = np.unravel_index(int(np.argmax(np.where(core, F[y0:y0 + h, x0:x0 + w], -np.inf))), core.shape)
+    sk = slab[y0 + cy_ - by0, x0 + cx_ - bx0]
+    supp = slab == sk
+    srows = np.flatnonzero(supp.any(axis=1))
+    # Chords of the support, per line; the profile is the mean over their middle half.
+    first = np.argmax(supp, axis=1)
+    last = supp.shape[1] - 1 - np.argmax(supp[:, ::-1], axis=1)
+    r_lo, r_hi = int(srows[0]), int(srows[-1])
+    fr, la = first[r_lo:r_hi + 1], last[r_lo:r_hi + 1]
+    has = supp[r_lo:r_hi + 1].any(axis=1)
+    width = np.where(has, la - fr + 1, 0)
+    a_ = fr + width // 4
+    e_ = la - width // 4 + 1
+    Ab = A[by0:by1, bx0:bx1]
+    S = cv2.integral(Ab[r_lo:r_hi + 1], sdepth=cv2.CV_64F)
+    rr = np.arange(r_hi - r_lo + 1)
+    npx = np.where(has, e_ - a_, 0).astype(np.float64)
+    sums = S[rr + 1, e_] - S[rr + 1, a_] - S[rr, e_] + S[rr, a_]
+    prof = np.where(npx > 0, sums / np.maximum(npx, 1), 0.0)
+    fit = measure_stripes(prof, npx, p_max=p_max, period_guess=P0) if prof.size >= 8 else None
+    coherence = math.nan
+    if fit is not None:
+        # Rolling-shutter stripes run straight across the luminaire: the two halves of
+        # every line see the same on-fraction. Texture, edges and lit structures do not.
+        mid = (fr + la + 1) // 2
+        lh = np.where(has, mid - fr, 0).astype(np.float64)
+        rh = np.where(has, la + 1 - mid, 0).astype(np.float64)
+        pl = np.where(lh > 0, (S[rr + 1, mid] - S[rr + 1, fr] - S[rr, mid] + S[rr, fr]) / np.maximum(lh, 1), 0.0)
+        pr = np.where(rh > 0, (S[rr + 1, la + 1] - S[rr + 1, mid] - S[rr, la + 1] + S[rr, mid]) / np.maximum(rh, 1), 0.0)
+        coherence = _coherence(pl.astype(np.float32), pr.astype(np.float32), fit.period, lh * rh > 0)
+    beacon = is_beacon(fit) and coherence >= COHERENCE
+
+    # Outline: chord ends at half the peak on the fully-on lines of the core.
+    band = A[y0:y0 + h, max(x0 - 3, 0):min(x0 + w + 3, W)]
+    cb0 = max(x0 - 3, 0)
+    above = band > 0.5 * pk
+    rows_on = core.any(axis=1)
+    smb = cv2.blur(band, (5, 1)) if band.shape[1] >= 5 else band
+    lev = smb.max(axis=1)
+    envl = F[y0:y0 + h, max(x0 - 3, 0):min(x0 + w + 3, W)].max(axis=1)
+    on = rows_on & above.any(axis=1) & (lev >= _ON_LINE * envl)
+    pts = []
+    if on.any():
+        ab = above[on]
+        bd = band[on]
+        ri = np.flatnonzero(on)
+        li = np.argmax(ab, axis=1)
+        rj = ab.shape[1] - 1 - np.argmax(ab[:, ::-1], axis=1)
+        half = 0.5 * pk
+        okl = li >= 1
+        okr = rj <= ab.shape[1] - 2
+        if not edge_valid[0] and cb0 == 0:
+            okl &= li + cb0 > 1
+        if not edge_valid[1] and cb0 + band.shape[1] == W:
+            okr &= rj + cb0 < W - 2
+        idx = np.arange(ri.size)
+        vl0, vl1 = bd[idx, np.maximum(li - 1, 0)], bd[idx, li]
+        vr0, vr1 = bd[idx, rj], bd[idx, np.minimum(rj + 1, ab.shape[1] - 1)]
+        xl = li - 1 + (half - vl0) / np.where(vl1 > vl0, vl1 - vl0, 1.0)
+        xr = rj + (vr0 - half) / np.where(vr0 > vr1, vr0 - vr1, 1.0)
+        yy = ri.astype(np.float64) + y0
+        pts = np.concatenate((np.stack([xl[okl] + cb0, yy[okl]], 1), np.stack([xr[okr] + cb0, yy[okr]], 1)))
+    el = _ellipse(pts) if len(pts) >= 6 else None
+    m = cv2.moments(core.astype(np.uint8), binaryImage=True)
+    r_core = math.sqrt(max(m["m00"], 1.0) / math.pi)
+    mx, my = x0 + m["m10"] / max(m["m00"], 1.0), y0 + m["m01"] / max(m["m00"], 1.0)
+    if el is not None:
+        cx, cy, s1, s2, ang, rms = el
+        # A plausible outline: not much flatter than 1:3, centred on the core (along
+        # the lines the core may miss a cap in a dark stripe), sized like it.
+        if not (min(s1, s2) >= 0.3 * max(s1, s2) and abs(cx - mx) < max(r_core, 2.0)
+                and abs(cy - my) < max(r_core, 2.0) + (P0 or 0.0) and 0.5 * r_core < math.sqrt(s1 * s2) < 2.0 * r_core + 2.0):
+            el = None
+    if el is None:
+        cx, cy, s1, s2, ang, rms = mx, my, r_core, r_core, 0.0, math.inf
+    th = math.radians(ang)
+    # Half extents of the rotated ellipse along c (x) and along r (y).
+    ext_c = math.hypot(s1 * math.cos(th), s2 * math.sin(th))
+    ext_r = math.hypot(s1 * math.sin(th), s2 * math.cos(th))
+    a, b = max(s1, s2), min(s1, s2)
+    n_br = 0
+    if fit is not None:
+        U = upper_envelope(prof.astype(np.float32), fit.period)
+        lo_r, hi_r = int(math.floor(cy - ext_r)) - by0 - r_lo, int(math.ceil(cy + ext_r)) - by0 - r_lo
+        seg = (prof > 0.5 * U)[max(lo_r, 0):max(hi_r + 1, 0)]
+        n_br = int(np.count_nonzero(seg[1:] & ~seg[:-1])) + int(seg[:1].sum()) if seg.size else 0
+    touch = bool((not edge_valid[0] and cx - ext_c < 1.0) or (not edge_valid[1] and cx + ext_c > W - 2))
+    return {"c": cx, "r_": cy, "a": a, "b": b, "angle": ang, "radius": math.sqrt(a * b), "area": math.pi * a * b,
+            "ext_c": ext_c, "ext_r": ext_r, "peak": float(pk), "fit": fit, "beacon": beacon,
+            "phase_line": (fit.phase + by0 + r_lo) if fit is not None else math.nan, "stripes": max(n_br, 1),
+            "outline_rms": rms, "n_outline": len(pts), "touch": touch, "coherence": coherence,
+            "aspect": _aspect(core),
+            "support_box": (bx0 + int(np.argmax(supp.any(axis=0))), by0 + r_lo,
+                            bx0 + supp.shape[1] - 1 - int(np.argmax(supp.any(axis=0)[::-1])), by0 + r_hi)}
+
+
+def suppress_glow(items: list[dict]) -> list[dict]:
+    """Drop beacons that are the glow or a reflection of a brighter one (module docstring).
+
+    ``items``: dicts with ``c``, ``r_`` (rolling frame, px), ``radius``, ``level``
+    (image units above the background), ``period`` (lines, 0 when unknown),
+    ``phase_line`` (absolute line of a rising edge, nan when unknown), ``duty``,
+    ``beacon`` and ``method``.
+
+    Two rules, both requiring the same period (within 3 %) and a stripe phase that
+    continues the brighter beacon's (within 0.15 period at the dimmer one's lines):
+
+    - *glow*: dimmer than 35 % of it and within three radii (sum of both);
+    - *reflection*, anywhere in the frame: dimmer than 90 % of it, not a sharp disc
+      whose period was measured from its edges, and with the same duty (within 0.15),
+      so that a second LED on the same frequency but another duty is never taken
+      for a reflection.
+    """
+    order = sorted(range(len(items)), key=lambda i: -items[i]["level"])
+    keep = []
+
+    def coherent(m, kk):
+        P = kk["period"]
+        if abs(m["period"] / P - 1.0) > _GLOW_PERIOD:
+            return False
+        dph = ((m["phase_line"] - kk["phase_line"]) / P) % 1.0
+        return min(dph, 1.0 - dph) <= _GLOW_PHASE
+
+    for i in order:
+        m = items[i]
+        drop = False
+        if m["beacon"] and m["period"] > 0 and math.isfinite(m["phase_line"]):
+            precise_disc = m.get("method") == "disc" and m.get("fit") is None
+            for k in keep:
+                kk = items[k]
+                if not (kk["beacon"] and kk["period"] > 0 and math.isfinite(kk["phase_line"])):
+                    continue
+                if not coherent(m, kk):
+                    continue
+                near = math.hypot(m["c"] - kk["c"], m["r_"] - kk["r_"]) <= _GLOW_DIST * (m["radius"] + kk["radius"])
+                if near and m["level"] <= _GLOW_LEVEL * kk["level"]:
+                    drop = True
+                elif (not precise_disc and m["level"] <= 0.9 * kk["level"]
+                      and abs(m["duty"] - kk["duty"]) <= 0.15):
+                    drop = True
+                if drop:
+                    break
+        if not drop:
+            keep.append(i)
+    return [items[i] for i in sorted(keep)]
