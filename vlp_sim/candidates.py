@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 
 from .config import VlpSimError
-from .luminaire import axis_gradients
+from .luminaire import MAX_ASPECT, aspect_ratio, axis_gradients
 
-__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor"]
+__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large"]
 
 #: A vote needs the stripe direction to dominate by this factor; else "rows".
 AXIS_MARGIN = 1.3
@@ -152,10 +152,10 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
 
     Returns
     -------
-    list of (v0, v1, u0, u1, peak)
+    list of (v0, v1, u0, u1, peak, rbox)
         Boxes in full-resolution pixels (half-open, clipped to the frame), each
-        padded by one reduced pixel, and the region's peak in ``R`` (image units);
-        the ``max_blobs`` brightest when there are more.
+        padded by one reduced pixel, the region's peak in ``R`` (image units) and its
+        box in ``R`` (x, y, w, h); the ``max_blobs`` brightest when there are more.
     """
     if R.dtype == np.uint8:
         mask = cv2.threshold(R, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
@@ -175,7 +175,7 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
         peak = float(cv2.minMaxLoc(Rf[y:y + h, x:x + w], (lab[y:y + h, x:x + w] == k).view(np.uint8))[1])
         v0, v1 = max((y - 1) * s, 0), min((y + h + 1) * s, H)
         u0, u1 = max((x - 1) * s, 0), min((x + w + 1) * s, W)
-        out.append((v0, v1, u0, u1, peak))
+        out.append((v0, v1, u0, u1, peak, (x, y, w, h)))
     if len(out) > max_blobs:
         out.sort(key=lambda b: -b[4])
         out = out[:max_blobs]
@@ -187,7 +187,7 @@ def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
     if not blobs:
         return "rows"
     gv_t = gu_t = 0.0
-    for v0, v1, u0, u1, peak in sorted(blobs, key=lambda b: -b[4])[:k]:
+    for v0, v1, u0, u1, peak, _ in sorted(blobs, key=lambda b: -b[4])[:k]:
         if v1 - v0 < 3 or u1 - u0 < 3:
             continue
         gv, gu = axis_gradients(frame.crop_grey(v0, v1, u0, u1))
@@ -200,3 +200,63 @@ def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
     if gu_t > AXIS_MARGIN * gv_t:
         return "columns"
     return "rows"
+
+
+def split_large(R: np.ndarray, box: tuple, bg: float, thr: float, s: int, roll_rows: bool, max_gap: int,
+                max_cores: int = 8) -> list:
+    """The compact bright cores of a large candidate region, as boxes to analyse instead of it.
+
+    A large region (a large luminaire, or lit structure such as a ceiling, a window or
+    a beam, with or without luminaires on it) is not analysed at full resolution as a
+    whole. On ``R`` over the region, with the stripes filled (a grey closing along the
+    rolling axis over ``max_gap`` lines), the brightest remaining peak's component
+    above half of it is a *core*; its box, blanked with a margin, is searched again
+    for the next peak, down to a fifth of the first (at most ``max_cores``). Cores that
+    are compact (axes within 1:4, filling 30 % of their box) are kept, padded by their
+    size (at most ``max_gap`` lines) for the glow; elongated or ragged ones (beams,
+    edges, texture) are dropped.
+
+    Parameters
+    ----------
+    box : (r0, r1, c0, c1)
+        The region in the rolling frame (full-resolution px).
+
+    Returns
+    -------
+    list of (r0, r1, c0, c1)
+        Rolling-frame boxes (full-resolution px), not clipped.
+    """
+    r0, r1, c0, c1 = box
+    # Into R's (x, y) = image (u, v) / s.
+    v0, v1, u0, u1 = (r0, r1, c0, c1) if roll_rows else (c0, c1, r0, r1)
+    x, y = u0 // s, v0 // s
+    w, h = max(-(-u1 // s) - x, 1), max(-(-v1 // s) - y, 1)
+    k = max(int(math.ceil(max_gap / s)) + 1, 1)
+    kernel = np.ones((k, 1) if roll_rows else (1, k), np.uint8)
+    sub = cv2.morphologyEx(np.ascontiguousarray(R[y:y + h, x:x + w], dtype=np.float32), cv2.MORPH_CLOSE, kernel)
+    h, w = sub.shape
+    free = np.full(sub.shape, 255, np.uint8)
+    first = None
+    pad_max = max(int(math.ceil(max_gap / s)), 4)
+    out = []
+    for _ in range(max_cores):
+        _, pk, _, (px, py) = cv2.minMaxLoc(sub, free)
+        if not pk > thr or (first is not None and pk - bg < 0.2 * (first - bg)):
+            break
+        if first is None:
+            first = pk
+        fill = np.zeros((h + 2, w + 2), np.uint8)
+        fill[1:-1, 1:-1] = free == 0
+        _, _, _, (cx, cy, cw, ch) = cv2.floodFill(
+            sub, fill, (px, py), 0, loDiff=0.5 * (pk - bg), upDiff=1e30,
+            flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
+        core = fill[1 + cy:1 + cy + ch, 1 + cx:1 + cx + cw] == 2
+        mx, my = max(cw // 2, 1), max(ch // 2, 1)
+        free[max(cy - my, 0):cy + ch + my, max(cx - mx, 0):cx + cw + mx] = 0
+        if aspect_ratio(core) > MAX_ASPECT or np.count_nonzero(core) < 0.3 * cw * ch:
+            continue
+        pad = min(max(cw, ch), pad_max)
+        gu0, gu1 = (x + cx - pad) * s, (x + cx + cw + pad) * s
+        gv0, gv1 = (y + cy - pad) * s, (y + cy + ch + pad) * s
+        out.append((gv0, gv1, gu0, gu1) if roll_rows else (gu0, gu1, gv0, gv1))
+    return out

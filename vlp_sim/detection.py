@@ -61,7 +61,7 @@ import cv2
 import numpy as np
 
 from . import luminaire
-from .candidates import Frame, find_blobs, reduction_factor, vote_axis
+from .candidates import Frame, find_blobs, reduction_factor, split_large, vote_axis
 from .config import VlpSimError
 from .stripes import measure_stripes
 
@@ -81,6 +81,7 @@ _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fractio
 _P_MAX = 200.0       # longest stripe period searched (lines)
 _NON_BEACON_MAX = 0.45  # confidence cap of a steady (unmodulated) light
 _ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
+_BIG_WINDOW = 384     # px: larger candidate regions are reduced to their compact cores
 
 
 @dataclass(frozen=True)
@@ -429,16 +430,20 @@ def _bands(roi, S, bg, lab, pts, edge_valid, origin):
 # ------------------------------------------------------------------ one window
 
 
-def _group_bands(B):
+def _group_bands(B, max_groups: int = 32):
     """Join the bright bands of each LED (module docstring, step 3).
 
     Returns
     -------
-    list of (band indices, moments)
+    list of band-index lists
+        Empty when the bands form more than ``max_groups`` groups: a textured, lit
+        surface, not LEDs (the envelope path still looks at the window).
     """
     order = sorted(range(B.n), key=lambda i: (B.top[i], B.left[i]))
     groups: list[dict] = []
     for i in order:
+        if len(groups) > max_groups:
+            return []
         placed = False
         # Groups reaching furthest down first: the band just above is the likeliest partner.
         for g in sorted(groups, key=lambda g: -g["bottom"]):
@@ -460,20 +465,25 @@ def _group_bands(B):
             widest = max(g["widest"], B.right[i] - B.left[i] + 1)
             if 2 * half_w < widest - 2.0:
                 continue
-            gaps = g["gaps"] + [max(B.top[i] - g["bottom"] - 1, 0)]
-            if max(gaps) > min(2 * r, _MAX_DARK_GAP):
+            gap = max(B.top[i] - g["bottom"] - 1, 0)
+            if max(g["gmax"], gap) > min(2 * r, _MAX_DARK_GAP):
                 continue
-            gp = [q for q in gaps if q > 0]
-            if len(gp) >= 2 and max(gp) - min(gp) > max(3.0, 0.15 * max(gp)):
+            # Positive gaps so far (dark stripes): count, shortest, longest.
+            n_gp = g["n_gp"] + (gap > 0)
+            gmin = min(g["gmin"], gap) if gap > 0 else g["gmin"]
+            gmax = max(g["gmax"], gap)
+            if n_gp >= 2 and gmax - gmin > max(3.0, 0.15 * gmax):
                 continue  # the dark stripes of one LED repeat with its period: equal lengths
-            g.update(bands=g["bands"] + [i], mom=mom, widest=widest, gaps=gaps,
+            g["bands"].append(i)
+            g.update(mom=mom, widest=widest, n_gp=n_gp, gmin=gmin, gmax=gmax,
                      left=min(g["left"], B.left[i]), right=max(g["right"], B.right[i]),
-                     bottom=max(g["bottom"], B.bottom[i]), rms=rms if len(g["bands"]) >= 2 else 0.0)
+                     bottom=max(g["bottom"], B.bottom[i]), rms=rms if len(g["bands"]) >= 3 else 0.0)
             placed = True
             break
         if not placed:
             groups.append({"bands": [i], "mom": B.mom[i].copy(), "widest": B.right[i] - B.left[i] + 1,
-                           "gaps": [], "left": B.left[i], "right": B.right[i], "bottom": B.bottom[i], "rms": 0.0})
+                           "n_gp": 0, "gmin": math.inf, "gmax": 0, "left": B.left[i], "right": B.right[i],
+                           "bottom": B.bottom[i], "rms": 0.0})
     return [g["bands"] for g in groups]
 
 
@@ -755,13 +765,25 @@ def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
             # What is left is light the LEDs throw on walls next to them (up to ~10 %
             # of their level), not another LED.
             break
-        pts = cv2.findNonZero(binary)
-        if pts is None:
+        if cv2.countNonZero(binary) == 0:
             break
         free = 1 - binary if free is None else free & (1 - binary)
-        if pts.shape[0] < 3:
+        n_lab, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+        # A band of a disc (one bright stripe across it, or the whole disc) fills at
+        # least 40 % of its box and is no wider than the largest disc: texture and lit
+        # surfaces are left to the envelope path.
+        ww, hh, aa = st[1:, 2], st[1:, 3], st[1:, 4]
+        ok = (aa >= 0.4 * ww * hh) & (ww <= d_max + 4) & (hh <= d_max + 4)
+        if not ok.any():
             continue
-        _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+        if not ok.all():
+            lut = np.zeros(n_lab, np.uint8)
+            lut[1:][ok] = 1
+            pts = cv2.findNonZero(lut[lab])
+        else:
+            pts = cv2.findNonZero(binary)
+        if pts is None or pts.shape[0] < 3:
+            continue
         B = _bands(roi, S, bg, lab, pts.reshape(-1, 2), edge_valid, origin)
         if B is None:
             continue
@@ -802,18 +824,52 @@ def _merge_boxes(boxes, max_gap):
     return [tuple(int(v) for v in b) for b in boxes]
 
 
-def _windows(blobs, roll_rows: bool, shape_rf, max_gap: int):
-    """Analysis windows (rolling frame: r0, r1, c0, c1) from the blobs' boxes (image v0, v1, u0, u1)."""
+def _merge_bands(boxes, max_gap):
+    """Union of boxes (r0, r1, c0, c1) that could be bands of one LED: overlapping across
+    the lines by half the narrower one and at most ``max_gap`` lines apart along them
+    (a dark stripe) when both are band-like (no longer than ``max_gap`` lines, one
+    bright stripe at most), else at most 8 lines apart. Long lit structures then do
+    not chain windows across the frame."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        out = []
+        for b in sorted(boxes):
+            for m in out:
+                ov = min(b[3], m[3]) - max(b[2], m[2])
+                gap = max(b[0] - m[1], m[0] - b[1])
+                band_like = b[1] - b[0] <= max_gap and m[1] - m[0] <= max_gap
+                if ov >= 0.5 * min(b[3] - b[2], m[3] - m[2]) and gap <= (max_gap if band_like else 8):
+                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
+                    merged = True
+                    break
+            else:
+                out.append(b)
+        boxes = out
+    return [tuple(int(v) for v in b) for b in boxes]
+
+
+def _windows(blobs, roll_rows: bool, shape_rf, max_gap: int, R, bg, thr_r, s):
+    """Analysis windows (rolling frame: r0, r1, c0, c1) from the blobs' boxes (image v0, v1, u0, u1).
+
+    Boxes that could be bands of one LED are joined; a joined region larger than
+    ``_BIG_WINDOW`` px either way is replaced by its compact bright cores
+    (:func:`vlp_sim.candidates.split_large`).
+    """
     Hr, Wr = shape_rf
-    boxes = [[v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1] for v0, v1, u0, u1, _ in blobs]
-    boxes = _merge_boxes(boxes, max_gap)
+    boxes = [[v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1] for v0, v1, u0, u1, *_ in blobs]
     out = []
-    for r0, r1, c0, c1 in boxes:
+    for r0, r1, c0, c1 in _merge_bands(boxes, max_gap):
+        if max(r1 - r0, c1 - c0) > _BIG_WINDOW:
+            out.extend(split_large(R, (r0, r1, c0, c1), bg, thr_r, s, roll_rows, max_gap))
+            continue
         size = max(r1 - r0, c1 - c0)
         pad_c = 6
-        pad_r = 6 + int(0.25 * size)  # dark caps of the disc along the rolling axis
-        out.append((max(r0 - pad_r, 0), min(r1 + pad_r, Hr), max(c0 - pad_c, 0), min(c1 + pad_c, Wr)))
-    return _merge_boxes([list(b) for b in out], 0)
+        pad_r = 6 + int(min(0.25 * size, max_gap))  # dark caps of the disc along the rolling axis
+        out.append((r0 - pad_r, r1 + pad_r, c0 - pad_c, c1 + pad_c))
+    out = [(max(r0, 0), min(r1, Hr), max(c0, 0), min(c1, Wr)) for r0, r1, c0, c1 in out]
+    return _merge_boxes([list(b) for b in out if b[1] > b[0] and b[3] > b[2]], 0)
 
 
 def _noise_threshold(s, full):
@@ -848,7 +904,7 @@ def _contiguous_profile(lev, nv, rows):
 def _disc_stripes(m, p_max):
     """Stripe evidence and period for a sharp disc (``_measure`` result, updated in place).
 
-    A disc whose edge-time fit is precise (at least 6 edges, standard error under 0.3 %
+    A disc whose edge-time fit is precise (at least 4 edges, standard error under 0.3 %
     of the period) keeps it: on flat, sharp discs that fit is exact to ~1e-4.
     Otherwise the disc's line profile also goes through
     :func:`vlp_sim.stripes.measure_stripes`, and the estimate with the smaller standard
@@ -859,7 +915,7 @@ def _disc_stripes(m, p_max):
     m["contrast"] = math.nan
     m["phase_line"] = math.nan
     edge = m["period"] > 0
-    if edge and m["n_edges"] >= 6 and m["period_se"] <= 3e-3 * m["period"]:
+    if edge and m["n_edges"] >= 4 and m["period_se"] <= 3e-3 * m["period"]:
         m["beacon"], m["period_std"], m["phase_line"] = True, m["period_se"], m["rise"]
         m["contrast"] = float(np.clip(1.0 - np.min(lev) / max(m["level"], 1e-12), 0.0, 1.0))
         return m
@@ -894,8 +950,11 @@ def _disc_stripes(m, p_max):
     # disc's level between lines above 70 % (a dark stripe), or when the level steps
     # between those within a few lines (an exposure ramp); a steady lamp's shading
     # towards its rim does neither.
+    # Only a disc shorter than two of the longest periods searched can show stripes
+    # without showing their period.
     rel = lev / max(m["level"], 1e-12)
-    m["beacon"] = bool(m["striped"] and m["rim_quality"] >= 0.5 and (_dark_stripe(rel) or _sharp_step(rel)))
+    m["beacon"] = bool(m["striped"] and m["rim_quality"] >= 0.5 and m["ext_r"] <= p_max
+                       and (_dark_stripe(rel) or _sharp_step(rel)))
     if not m["beacon"]:
         m["conf"] = min(m["conf"], _NON_BEACON_MAX)
     return m
@@ -1016,7 +1075,7 @@ def _window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_
             out.append(_from_luminaire(lum, r0, c0, shape_rf))
     out.extend(m for i, m in enumerate(discs) if i not in used)
     for m in out:
-        if m.get("method") == "disc" and not m["beacon"]:
+        if m.get("method") == "disc" and not m["beacon"] and m["quality"] >= 0.5:
             m["isolated"] = _isolated(frame, roll_rows, bg, m)
     return out
 
@@ -1149,7 +1208,7 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     shape_rf = (H, W) if roll_rows else (W, H)
     max_gap = int(min(_MAX_DARK_GAP, d_max))
     found = []
-    for box in _windows(blobs, roll_rows, shape_rf, max_gap):
+    for box in _windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s):
         found.extend(_window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX))
     found = [m for m in _dedupe(found) if _keep(m)]
     for m in found:

@@ -32,9 +32,10 @@ frame, where readout lines are rows and stripes horizontal):
 
 A luminaire is a *beacon* (modulated) when the fitted stripes have a contrast of at
 least 0.4 (in units of the envelope), explain at least half of the profile's
-variance, span at least 1.5 periods, fix the period to 5 % (standard error) and run
+variance, span at least 1.5 periods, fix the period to 5 % (standard error), run
 straight across it (the stripes on the two halves of its lines correlate by 0.6 or
-more: texture and lit structures do not).
+more: texture and lit structures do not) and cross the luminaire itself (its outline
+spans at least half a period along the rolling axis).
 
 :func:`suppress_glow` then drops beacons that are the glow or a reflection of a
 brighter one: dimmer than 35 % of it, within three radii, with the same period
@@ -52,7 +53,7 @@ import numpy as np
 
 from .stripes import StripeFit, measure_stripes, upper_envelope
 
-__all__ = ["analyse_window", "axis_gradients", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
+__all__ = ["analyse_window", "axis_gradients", "aspect_ratio", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
            "BEACON_CYCLES"]
 
 #: Least fitted stripe contrast (envelope units) of a modulated luminaire.
@@ -100,9 +101,16 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
 
 
 def line_profile_fit(A: np.ndarray, noise: float, p_max: float) -> StripeFit | None:
-    """Stripes of a window's line-maximum profile (used to size the stripe fill)."""
+    """Stripes of a window's line-maximum profile (used to size the stripe fill).
+
+    Only the 3 ``p_max`` lines around the brightest line are used: enough periods for
+    a rough period, at a bounded cost in large windows.
+    """
     sm = cv2.blur(A, (5, 1)) if A.shape[1] >= 5 else A
     m = sm.max(axis=1)
+    j = int(np.argmax(m))
+    half = int(1.5 * p_max)
+    m = m[max(j - half, 0):j + half + 1]
     mx = float(m.max())
     if not mx > 0:
         return None
@@ -156,7 +164,7 @@ def _coherence(pl, pr, period, ok) -> float:
     return float(a @ b) / den if den > 0 else math.nan
 
 
-def _aspect(core) -> float:
+def aspect_ratio(core) -> float:
     """Ratio of the major to the minor axis of a mask's second moments."""
     m = cv2.moments(core.astype(np.uint8), binaryImage=True)
     if m["m00"] <= 0:
@@ -218,15 +226,23 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
             first = pk
         elif pk < _PEEL * first:
             break
-        half = cv2.compare(F, 0.5 * pk, cv2.CMP_GT)
-        half &= free
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(half, connectivity=8)
-        k = int(lab[py, px])
-        if k == 0:
-            free[py, px] = 0
+        # The core: pixels of the envelope above half the peak, connected to it, not
+        # explained yet (blanked pixels are barriers of the fill).
+        fill = np.zeros((H + 2, W + 2), np.uint8)
+        fill[1:-1, 1:-1] = free == 0
+        _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, (px, py), 0, loDiff=0.5 * pk, upDiff=1e30,
+                                                 flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
+        core = fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
+        area = int(np.count_nonzero(core))
+        aspect = aspect_ratio(core)
+        if aspect > MAX_ASPECT or area < 0.3 * w * h or not (d_min <= 2.0 * math.sqrt(area / math.pi) <= 1.5 * d_max):
+            # Not the image of a luminaire (a streak, a lit edge, texture), or far
+            # outside the diameter range: no outline or stripes are worth measuring.
+            free[max(y0 - 2, 0):y0 + h + 2, max(x0 - 2, 0):x0 + w + 2] = 0
+            out.append({"rejected": True, "core_box": (x0, y0, x0 + w - 1, y0 + h - 1), "core": core,
+                        "c": x0 + 0.5 * w, "r_": y0 + 0.5 * h, "radius": math.sqrt(area / math.pi)})
             continue
-        x0, y0, w, h, area = (int(v) for v in stats[k])
-        lum = _luminaire(A, F, lab[y0:y0 + h, x0:x0 + w] == k, x0, y0, pk, noise, P0, p_max, edge_valid)
+        lum = _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid)
         # Blank what this luminaire explains (its support, with a margin) before the
         # next peak: otherwise its own glow would be found next.
         sx0, sy0, sx1, sy1 = lum.pop("support_box")
@@ -236,7 +252,7 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         # fragments inside it are not reported either.
         lum["rejected"] = not (d_min <= 2.0 * lum["radius"] <= d_max) or lum["aspect"] > MAX_ASPECT
         lum["core_box"] = (x0, y0, x0 + w - 1, y0 + h - 1)
-        lum["core"] = lab[y0:y0 + h, x0:x0 + w] == k
+        lum["core"] = core
         out.append(lum)
     return out
 
@@ -334,6 +350,9 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
     ext_c = math.hypot(s1 * math.cos(th), s2 * math.sin(th))
     ext_r = math.hypot(s1 * math.sin(th), s2 * math.cos(th))
     a, b = max(s1, s2), min(s1, s2)
+    # The stripes must cross the luminaire itself, not only the glow or the lit
+    # surroundings of its support: its outline spans at least half a period.
+    beacon = beacon and fit.period <= 2.0 * (2.0 * ext_r + 2.0)
     n_br = 0
     if fit is not None:
         U = upper_envelope(prof.astype(np.float32), fit.period)
@@ -345,7 +364,7 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
             "ext_c": ext_c, "ext_r": ext_r, "peak": float(pk), "fit": fit, "beacon": beacon,
             "phase_line": (fit.phase + by0 + r_lo) if fit is not None else math.nan, "stripes": max(n_br, 1),
             "outline_rms": rms, "n_outline": len(pts), "touch": touch, "coherence": coherence,
-            "aspect": _aspect(core),
+            "aspect": aspect_ratio(core),
             "support_box": (bx0 + int(np.argmax(supp.any(axis=0))), by0 + r_lo,
                             bx0 + supp.shape[1] - 1 - int(np.argmax(supp.any(axis=0)[::-1])), by0 + r_hi)}
 
