@@ -13,7 +13,8 @@ reduced copy and votes on the readout direction.
   converts only the reduced copy to grey. Averaging, not sampling: stripes of any
   period average to their duty times the LED's level instead of aliasing away.
 - :func:`find_blobs` lists the connected regions of the reduced copy above a
-  threshold, as boxes in full-resolution pixels.
+  threshold (outer contours, ``cv2.findContours``), as boxes in full-resolution
+  pixels.
 - :func:`vote_axis` finds the readout direction from the stripes: within the
   brightest blobs, the summed absolute differences between neighbouring pixels
   along v and along u (:func:`vlp_sim.luminaire.axis_gradients`). Stripes lie across
@@ -108,14 +109,16 @@ class Frame:
             return a
         return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2GRAY)
 
-    def sample(self, n: int = 8000) -> np.ndarray:
+    def sample(self, n: int = 4000) -> np.ndarray:
         """About ``n`` grey pixels on a regular grid (for noise statistics)."""
         step = max(1, int(math.sqrt(self.H * self.W / float(n))))
         return self._grey(self.img[::step, ::step])
 
-    def crop_grey(self, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
-        """Grey float32 copy of rows v0:v1, columns u0:u1 (image units)."""
-        return self._grey(self.img[v0:v1, u0:u1]).astype(np.float32)
+    def crop_grey(self, v0: int, v1: int, u0: int, u1: int, native: bool = False) -> np.ndarray:
+        """Grey copy of rows v0:v1, columns u0:u1 (image units): float32, or the frame's
+        own dtype when ``native`` (a view for grey frames)."""
+        g = self._grey(self.img[v0:v1, u0:u1])
+        return g if native else g.astype(np.float32)
 
     def crop(self, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
         """The frame's own pixels (grey or BGR) of rows v0:v1, columns u0:u1, as float32."""
@@ -154,7 +157,8 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
     -------
     list of (v0, v1, u0, u1, peak, rbox)
         Boxes in full-resolution pixels (half-open, clipped to the frame), each
-        padded by one reduced pixel, the region's peak in ``R`` (image units) and its
+        padded by one reduced pixel (regions that close are joined later, with the
+        bands of one LED), the region's peak in ``R`` (image units) and its
         box in ``R`` (x, y, w, h); the ``max_blobs`` brightest when there are more.
     """
     if R.dtype == np.uint8:
@@ -163,16 +167,13 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
         mask = cv2.compare(R, float(thr), cv2.CMP_GT)
     if not cv2.countNonZero(mask):
         return []
-    if s > 1:
-        # Join regions one reduced pixel apart (a band and its neighbour).
-        mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
-    n, lab, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
-    if n <= 1:
-        return []
-    Rf = R if R.dtype == np.float32 else R.astype(np.float32)
+    # Outer contours and their boxes: cheaper than labelling with statistics on a
+    # sparse mask.
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     out = []
-    for k, (x, y, w, h, _) in enumerate(stats[1:].tolist(), start=1):
-        peak = float(cv2.minMaxLoc(Rf[y:y + h, x:x + w], (lab[y:y + h, x:x + w] == k).view(np.uint8))[1])
+    for cnt in contours:
+        x, y, w, h = cv2.boundingRect(cnt)
+        peak = float(cv2.minMaxLoc(R[y:y + h, x:x + w])[1])
         v0, v1 = max((y - 1) * s, 0), min((y + h + 1) * s, H)
         u0, u1 = max((x - 1) * s, 0), min((x + w + 1) * s, W)
         out.append((v0, v1, u0, u1, peak, (x, y, w, h)))
@@ -183,14 +184,18 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
 
 
 def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
-    """Readout direction from the stripes of the ``k`` brightest blobs (module docstring)."""
+    """Readout direction from the stripes of the ``k`` brightest blobs (module docstring).
+
+    Blobs dimmer than a quarter of the brightest (above the background) do not vote.
+    """
     if not blobs:
         return "rows"
     gv_t = gu_t = 0.0
-    for v0, v1, u0, u1, peak, _ in sorted(blobs, key=lambda b: -b[4])[:k]:
-        if v1 - v0 < 3 or u1 - u0 < 3:
+    top = sorted(blobs, key=lambda b: -b[4])[:k]
+    for v0, v1, u0, u1, peak, _ in top:
+        if v1 - v0 < 3 or u1 - u0 < 3 or peak - bg < 0.25 * (top[0][4] - bg):
             continue
-        gv, gu = axis_gradients(frame.crop_grey(v0, v1, u0, u1))
+        gv, gu = axis_gradients(frame.crop_grey(v0, v1, u0, u1, native=True))
         tot = gv + gu
         if tot <= 0:
             continue

@@ -320,8 +320,35 @@ class _Bands:
     __slots__ = ("top", "bottom", "left", "right", "touch", "mom", "px", "py", "ok", "slope", "amp", "band", "n")
 
 
-def _bands(roi, S, bg, lab, pts, edge_valid, origin):
-    """Sub-pixel chord ends of every component of ``lab``, line by line, in one pass.
+def _line_runs(binary):
+    """Bright runs line by line: (rows, labels, first, last, pixels) arrays, one entry per
+    (component, line), sorted by component then line; None when nothing is set.
+
+    Components are ``cv2.connectedComponents`` labels (8-connectivity); a run spans a
+    component's first to last pixel on the line.
+    """
+    H, W = binary.shape
+    pts = cv2.findNonZero(binary)
+    if pts is None:
+        return None
+    pts = pts.reshape(-1, 2)
+    _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    xs, ys = pts[:, 0], pts[:, 1]
+    key = lab.ravel().take(ys * W + xs).astype(np.int64) * H + ys
+    if not bool(np.all(key[1:] >= key[:-1])):
+        # Components sharing lines: sort by (label, line), keeping findNonZero's
+        # row-major order within each (one LED per line needs no sort).
+        order = np.argsort(key, kind="stable")
+        key, xs = key[order], xs[order]
+    brk = np.flatnonzero(key[1:] != key[:-1]) + 1
+    first = np.concatenate(([0], brk))
+    last = np.concatenate((brk, [key.size])) - 1
+    kf = key[first]
+    return kf % H, kf // H, xs[first].astype(np.intp), xs[last].astype(np.intp), last - first + 1
+
+
+def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
+    """Sub-pixel chord ends of every component's runs (:func:`_line_runs`), line by line, in one pass.
 
     Parameters
     ----------
@@ -331,34 +358,32 @@ def _bands(roi, S, bg, lab, pts, edge_valid, origin):
         ``cv2.integral`` of ``roi`` (line sums are differences of it).
     bg : float
         Background level of the window.
-    lab : (h, w) int32
-        Component labels of the bright pixels ``pts`` ((n, 2) x, y from ``cv2.findNonZero``).
+    runs : tuple of arrays
+        From :func:`_line_runs`.
     edge_valid : (bool, bool)
         False where the window's left / right side is the image border (a crossing
         found there is the border, not the LED's rim).
     origin : (float, float)
         Point (x, y) the moments are taken about (keeps them well conditioned).
+    d_max : float
+        Largest disc diameter (px).
 
     Returns
     -------
     _Bands or None
     """
     H, W = roi.shape
-    xs, ys = pts[:, 0], pts[:, 1]
-    key = lab.ravel().take(ys * W + xs).astype(np.int64) * H + ys
-    order = np.argsort(key, kind="stable")   # findNonZero's row-major order kept within (label, line)
-    key, xs = key[order], xs[order]
-    brk = np.flatnonzero(key[1:] != key[:-1]) + 1
-    first = np.concatenate(([0], brk))
-    last = np.concatenate((brk, [key.size])) - 1
-    kf = key[first]
-    rows, labs = kf % H, kf // H
-    jl, jr = xs[first].astype(np.intp), xs[last].astype(np.intp)
+    rows, labs, jl, jr, cnt = runs
     lb = np.concatenate(([0], np.flatnonzero(labs[1:] != labs[:-1]) + 1))
-    # Drop specks (noise, hot pixels): fewer than 3 pixels or 2 columns.
-    area = np.add.reduceat(last - first + 1, lb)
+    # Drop specks (noise, hot pixels): fewer than 3 pixels or 2 columns. A band of a
+    # disc (one bright stripe across it, or the whole disc) also fills at least 40 %
+    # of its box and is no larger than the largest disc: texture and lit surfaces are
+    # left to the envelope path.
+    area = np.add.reduceat(cnt, lb)
     lo, hi = np.minimum.reduceat(jl, lb), np.maximum.reduceat(jr, lb)
-    good = (area >= 3) & (hi > lo)
+    top_, bot_ = rows[lb], rows[np.concatenate((lb[1:], [rows.size])) - 1]
+    bw, bh = hi - lo + 1, bot_ - top_ + 1
+    good = (area >= 3) & (hi > lo) & (area >= 0.4 * bw * bh) & (bw <= d_max + 4) & (bh <= d_max + 4)
     if not good.all():
         keep = np.repeat(good, np.diff(np.concatenate((lb, [rows.size]))))
         rows, labs, jl, jr = rows[keep], labs[keep], jl[keep], jr[keep]
@@ -765,26 +790,13 @@ def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
             # What is left is light the LEDs throw on walls next to them (up to ~10 %
             # of their level), not another LED.
             break
-        if cv2.countNonZero(binary) == 0:
+        runs = _line_runs(binary)
+        if runs is None:
             break
         free = 1 - binary if free is None else free & (1 - binary)
-        n_lab, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
-        # A band of a disc (one bright stripe across it, or the whole disc) fills at
-        # least 40 % of its box and is no wider than the largest disc: texture and lit
-        # surfaces are left to the envelope path.
-        ww, hh, aa = st[1:, 2], st[1:, 3], st[1:, 4]
-        ok = (aa >= 0.4 * ww * hh) & (ww <= d_max + 4) & (hh <= d_max + 4)
-        if not ok.any():
+        if int(runs[4].sum()) < 3:
             continue
-        if not ok.all():
-            lut = np.zeros(n_lab, np.uint8)
-            lut[1:][ok] = 1
-            pts = cv2.findNonZero(lut[lab])
-        else:
-            pts = cv2.findNonZero(binary)
-        if pts is None or pts.shape[0] < 3:
-            continue
-        B = _bands(roi, S, bg, lab, pts.reshape(-1, 2), edge_valid, origin)
+        B = _bands(roi, S, bg, runs, edge_valid, origin, d_max)
         if B is None:
             continue
         for idx in _group_bands(B):
@@ -1250,17 +1262,18 @@ def _mean_bgr(frame, bbox, center, m):
     if px.size == 0:
         return (0.0, 0.0, 0.0)
     grey = cv2.cvtColor(px, cv2.COLOR_BGR2GRAY) if px.ndim == 3 else px
-    yy, xx = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+    inside = np.zeros(grey.shape, np.uint8)
     rad = max(m["radius"], 1.0)
-    inside = (xx - center[0]) ** 2 + (yy - center[1]) ** 2 <= rad * rad
-    lit = inside & (grey > 0.5 * float(grey[inside].max() if inside.any() else grey.max()))
-    if not lit.any():
-        lit = inside if inside.any() else np.ones(grey.shape, bool)
+    cv2.circle(inside, (int(round((center[0] - u0) * 16)), int(round((center[1] - v0) * 16))),
+               int(round(rad * 16)), 1, thickness=-1, shift=4)
+    if not inside.any():
+        inside[:] = 1
+    top = cv2.minMaxLoc(grey, inside)[1]
+    lit = cv2.compare(grey, 0.5 * top, cv2.CMP_GT) & inside
+    mean = cv2.mean(px, lit if lit.any() else inside)
     if px.ndim == 3:
-        mean = px[lit].mean(axis=0)
         return (float(mean[0]), float(mean[1]), float(mean[2]))
-    g = float(px[lit].mean())
-    return (g, g, g)
+    return (float(mean[0]),) * 3
 
 
 def _dedupe(found):

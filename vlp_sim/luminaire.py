@@ -92,7 +92,7 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
     variation along it than across it; a round, unstriped one has about as much
     along both. Returns ``(g_v, g_u)`` (image units times pixels).
     """
-    g = grey.astype(np.float32, copy=False)
+    g = grey if grey.dtype in (np.uint8, np.uint16, np.float32) else grey.astype(np.float32)
     if g.shape[0] < 2 or g.shape[1] < 2:
         return 0.0, 0.0
     gv = float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1))
