@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from .config import VlpSimError
-from .luminaire import MAX_ASPECT, aspect_ratio, axis_gradients
+from .luminaire import MAX_ASPECT, axis_gradients
 
 __all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large"]
 
@@ -215,8 +215,8 @@ def split_large(R: np.ndarray, box: tuple, bg: float, thr: float, s: int, roll_r
     a beam, with or without luminaires on it) is not analysed at full resolution as a
     whole. On ``R`` over the region, with the stripes filled (a grey closing along the
     rolling axis over ``max_gap`` lines), the brightest remaining peak's component
-    above half of it is a *core*; its box, blanked with a margin, is searched again
-    for the next peak, down to a fifth of the first (at most ``max_cores``). Cores that
+    above half of it is a *core*; with its box blanked (plus two reduced pixels), the
+    region is searched again for the next peak, down to a fifth of the first (at most ``max_cores``). Cores that
     are compact (axes within 1:4, filling 30 % of their box) are kept, padded by their
     size (at most ``max_gap`` lines) for the glow; elongated or ragged ones (beams,
     edges, texture) are dropped.
@@ -238,7 +238,8 @@ def split_large(R: np.ndarray, box: tuple, bg: float, thr: float, s: int, roll_r
     w, h = max(-(-u1 // s) - x, 1), max(-(-v1 // s) - y, 1)
     k = max(int(math.ceil(max_gap / s)) + 1, 1)
     kernel = np.ones((k, 1) if roll_rows else (1, k), np.uint8)
-    sub = cv2.morphologyEx(np.ascontiguousarray(R[y:y + h, x:x + w], dtype=np.float32), cv2.MORPH_CLOSE, kernel)
+    raw = np.ascontiguousarray(R[y:y + h, x:x + w], dtype=np.float32)
+    sub = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, kernel)
     h, w = sub.shape
     free = np.full(sub.shape, 255, np.uint8)
     first = None
@@ -256,9 +257,15 @@ def split_large(R: np.ndarray, box: tuple, bg: float, thr: float, s: int, roll_r
             sub, fill, (px, py), 0, loDiff=0.5 * (pk - bg), upDiff=1e30,
             flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
         core = fill[1 + cy:1 + cy + ch, 1 + cx:1 + cx + cw] == 2
-        mx, my = max(cw // 2, 1), max(ch // 2, 1)
-        free[max(cy - my, 0):cy + ch + my, max(cx - mx, 0):cx + cw + mx] = 0
-        if aspect_ratio(core) > MAX_ASPECT or np.count_nonzero(core) < 0.3 * cw * ch:
+        free[max(cy - 2, 0):cy + ch + 2, max(cx - 2, 0):cx + cw + 2] = 0
+        # Judge the core by its own bright pixels, not by what the stripe fill
+        # bridged: a fill between two luminaires along the rolling axis is dark in R.
+        by, bx = np.nonzero(core & (raw[cy:cy + ch, cx:cx + cw] > bg + 0.5 * (pk - bg)))
+        if by.size == 0:
+            continue
+        cx, cy = cx + int(bx.min()), cy + int(by.min())
+        cw, ch = int(bx.max() - bx.min()) + 1, int(by.max() - by.min()) + 1
+        if max(cw, ch) > MAX_ASPECT * min(cw, ch):
             continue
         pad = min(max(cw, ch), pad_max)
         gu0, gu1 = (x + cx - pad) * s, (x + cx + cw + pad) * s

@@ -81,7 +81,8 @@ _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fractio
 _P_MAX = 200.0       # longest stripe period searched (lines)
 _NON_BEACON_MAX = 0.45  # confidence cap of a steady (unmodulated) light
 _ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
-_BIG_WINDOW = 384     # px: larger candidate regions are reduced to their compact cores
+_BIG_WINDOW = 384     # px: candidate regions larger than this either way ...
+_BIG_AREA = 1_000_000  # ... and than this (px^2) are reduced to their compact cores
 
 
 @dataclass(frozen=True)
@@ -866,14 +867,16 @@ def _windows(blobs, roll_rows: bool, shape_rf, max_gap: int, R, bg, thr_r, s):
     """Analysis windows (rolling frame: r0, r1, c0, c1) from the blobs' boxes (image v0, v1, u0, u1).
 
     Boxes that could be bands of one LED are joined; a joined region larger than
-    ``_BIG_WINDOW`` px either way is replaced by its compact bright cores
+    ``_BIG_WINDOW`` px either way and ``_BIG_AREA`` px^2 in all (a lit ceiling, a
+    window: analysing it at full resolution would cost more than the rest of the
+    frame) is replaced by its compact bright cores
     (:func:`vlp_sim.candidates.split_large`).
     """
     Hr, Wr = shape_rf
     boxes = [[v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1] for v0, v1, u0, u1, *_ in blobs]
     out = []
     for r0, r1, c0, c1 in _merge_bands(boxes, max_gap):
-        if max(r1 - r0, c1 - c0) > _BIG_WINDOW:
+        if max(r1 - r0, c1 - c0) > _BIG_WINDOW and (r1 - r0) * (c1 - c0) > _BIG_AREA:
             out.extend(split_large(R, (r0, r1, c0, c1), bg, thr_r, s, roll_rows, max_gap))
             continue
         size = max(r1 - r0, c1 - c0)

@@ -21,7 +21,8 @@ frame, where readout lines are rows and stripes horizontal):
    above 5 % (its *support*, glow included); repeated, for dimmer luminaires, while
    the next peak reaches 20 % of the first.
 3. **Outline.** On the lines that are fully on (their level within 20 % of the
-   envelope), the sub-pixel crossings of half the peak are the outline's chord
+   envelope, and the line profile of step 4 within 10 % of its own envelope, which
+   still tells an exposure ramp where the core saturates), the sub-pixel crossings of half the peak are the outline's chord
    ends; an ellipse (``cv2.fitEllipseDirect``, one pass of outlier rejection) through
    them gives the centre of the luminaire's image, its size and its shape. Lines in
    dark stripes are not used, so a stripe phase that hides a cap does not pull the
@@ -233,6 +234,13 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, (px, py), 0, loDiff=0.5 * pk, upDiff=1e30,
                                                  flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
         core = fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
+        if h < 2.5 * max(L - 2, 1):
+            # A core no longer than a few fill lengths may be one bright stripe of a
+            # luminaire whose dark stripes are longer than the window's dominant
+            # period: measure its own period on its own columns and fill again.
+            refilled = _refill(A, F, free, (x0, y0, w, h), (px, py), pk, L, noise, p_max)
+            if refilled is not None:
+                F, (x0, y0, w, h), core = refilled
         area = int(np.count_nonzero(core))
         aspect = aspect_ratio(core)
         if aspect > MAX_ASPECT or area < 0.3 * w * h or not (d_min <= 2.0 * math.sqrt(area / math.pi) <= 1.5 * d_max):
@@ -255,6 +263,40 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         lum["core"] = core
         out.append(lum)
     return out
+
+
+def _refill(A, F, free, box, seed, pk, L, noise, p_max):
+    """Fill one luminaire's stripes with its own period when it is longer than the fill's.
+
+    Returns (F, box, core) with ``F`` updated around the luminaire, or None when its
+    own period is not measurably longer.
+    """
+    H, W = A.shape
+    x0, y0, w, h = box
+    # Lines near the core only (a few fill lengths): a neighbour along the rolling
+    # axis would bring its own period.
+    reach = int(min(3 * (h + L), 1.5 * p_max))
+    r_lo, r_hi = max(y0 - reach, 0), min(y0 + h + reach, H)
+    cols = A[r_lo:r_hi, x0:x0 + w]
+    m = cols.max(axis=1)
+    lines = np.flatnonzero(m > max(_SUPPORT * pk, 3.0 * noise))
+    if lines.size < 8:
+        return None
+    f = measure_stripes(m[lines[0]:lines[-1] + 1], p_max=p_max)
+    if f is None or f.contrast < 0.3 or f.period <= 1.2 * max(L - 2, 1):
+        return None
+    L2 = int(math.ceil(f.period)) + 2
+    b_lo, b_hi = max(y0 - 2 * L2, 0), min(y0 + h + 2 * L2, H)
+    c_lo, c_hi = max(x0 - w // 2 - 2, 0), min(x0 + w + w // 2 + 2, W)
+    F = F.copy()
+    local = cv2.morphologyEx(np.ascontiguousarray(A[b_lo:b_hi, c_lo:c_hi]), cv2.MORPH_CLOSE,
+                             np.ones((L2, 1), np.uint8))
+    np.maximum(F[b_lo:b_hi, c_lo:c_hi], local, out=F[b_lo:b_hi, c_lo:c_hi])
+    fill = np.zeros((H + 2, W + 2), np.uint8)
+    fill[1:-1, 1:-1] = free == 0
+    _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, seed, 0, loDiff=0.5 * pk, upDiff=1e30,
+                                             flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
+    return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
 
 
 def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
@@ -311,6 +353,16 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
     lev = smb.max(axis=1)
     envl = F[y0:y0 + h, max(x0 - 3, 0):min(x0 + w + 3, W)].max(axis=1)
     on = rows_on & above.any(axis=1) & (lev >= _ON_LINE * envl)
+    if fit is not None:
+        # Where the core saturates, a line on an exposure ramp still peaks at full
+        # scale; the line profile (which averages the fall-off around the core too)
+        # tells it from a fully-on line: within 10 % of its envelope.
+        qn = prof / np.maximum(upper_envelope(prof.astype(np.float32), fit.period), 1e-6)
+        lines = np.arange(y0, y0 + h) - (by0 + r_lo)
+        inside = (lines >= 0) & (lines < qn.size)
+        q_on = np.zeros(h, bool)
+        q_on[inside] = qn[lines[inside]] >= 0.9
+        on &= q_on
     pts = []
     if on.any():
         ab = above[on]
