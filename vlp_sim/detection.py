@@ -1079,12 +1079,15 @@ def _window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_
                 math.inf if discs[good[0]]["touch"] else 1.6):
             # (At the image border the envelope sees only the visible part.)
             m = discs[good[0]]
+            fit = lum["fit"]
             if not m["beacon"] and lum["beacon"]:
                 # The disc's own profile missed the stripes the luminaire's support shows.
-                fit = lum["fit"]
                 m.update(beacon=True, period=fit.period, period_std=fit.period_std, contrast=fit.contrast,
                          phase_line=lum["phase_line"] + r0, fit=fit,
                          conf=m["quality"] * 0.95 * _stripe_quality(fit) * (0.5 if m["touch"] else 1.0))
+            elif m["beacon"] and lum["beacon"] and m["period"] > 0 and fit.period_std < m["period_std"]:
+                # The support (glow included) spans more lines than the disc: a better period.
+                m.update(period=fit.period, period_std=fit.period_std, phase_line=lum["phase_line"] + r0, fit=fit)
             out.append(m)
         else:
             out.append(_from_luminaire(lum, r0, c0, shape_rf))

@@ -36,7 +36,7 @@ least 0.4 (in units of the envelope), explain at least half of the profile's
 variance, span at least 1.5 periods, fix the period to 5 % (standard error), run
 straight across it (the stripes on the two halves of its lines correlate by 0.6 or
 more: texture and lit structures do not) and cross the luminaire itself (its outline
-spans at least half a period along the rolling axis).
+spans at least 2/3 of a period along the rolling axis).
 
 :func:`suppress_glow` then drops beacons that are the glow or a reflection of a
 brighter one: dimmer than 35 % of it, within three radii, with the same period
@@ -212,10 +212,9 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
     H, W = A.shape
     if H < 4 or W < 3:
         return []
-    f0 = line_profile_fit(A, noise, p_max)
-    P0 = f0.period if (f0 is not None and f0.contrast >= 0.3) else None
-    L = int(math.ceil(P0)) + 2 if P0 is not None else 3
-    F = cv2.morphologyEx(A, cv2.MORPH_CLOSE, np.ones((L, 1), np.uint8)) if L > 1 else A
+    # No fill yet: each luminaire's own period sets its fill (_refill).
+    L = 3
+    F = cv2.morphologyEx(A, cv2.MORPH_CLOSE, np.ones((L, 1), np.uint8))
     free = np.full((H, W), 255, np.uint8)
     out = []
     first = None
@@ -234,13 +233,12 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, (px, py), 0, loDiff=0.5 * pk, upDiff=1e30,
                                                  flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
         core = fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
-        if h < 2.5 * max(L - 2, 1):
-            # A core no longer than a few fill lengths may be one bright stripe of a
-            # luminaire whose dark stripes are longer than the window's dominant
-            # period: measure its own period on its own columns and fill again.
-            refilled = _refill(A, F, free, (x0, y0, w, h), (px, py), pk, L, noise, p_max)
-            if refilled is not None:
-                F, (x0, y0, w, h), core = refilled
+        # The core is one bright stripe of a striped luminaire (or a whole steady
+        # one): measure the period on its own columns and fill its dark stripes.
+        P0 = None
+        refilled = _refill(A, F, free, (x0, y0, w, h), (px, py), pk, L, noise, p_max)
+        if refilled is not None:
+            F, (x0, y0, w, h), core, P0 = refilled
         area = int(np.count_nonzero(core))
         aspect = aspect_ratio(core)
         if aspect > MAX_ASPECT or area < 0.3 * w * h or not (d_min <= 2.0 * math.sqrt(area / math.pi) <= 1.5 * d_max):
@@ -251,10 +249,11 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
                         "c": x0 + 0.5 * w, "r_": y0 + 0.5 * h, "radius": math.sqrt(area / math.pi)})
             continue
         lum = _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid)
-        # Blank what this luminaire explains (its support, with a margin) before the
-        # next peak: otherwise its own glow would be found next.
-        sx0, sy0, sx1, sy1 = lum.pop("support_box")
-        free[max(sy0 - 2, 0):sy1 + 3, max(sx0 - 2, 0):sx1 + 3] = 0
+        # Blank the core with a margin of half its size before the next peak (its glow
+        # falls below the next peak's fifth; its whole support may reach neighbours).
+        lum.pop("support_box")
+        my, mx = max(h // 2, 2), max(w // 2, 2)
+        free[max(y0 - my, 0):y0 + h + my, max(x0 - mx, 0):x0 + w + mx] = 0
         # Too elongated for a luminaire's image (a streak reflected by a fixture, a lit
         # edge) or outside the diameter range: kept, flagged, so that the sharp-disc
         # fragments inside it are not reported either.
@@ -266,28 +265,57 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
 
 
 def _refill(A, F, free, box, seed, pk, L, noise, p_max):
-    """Fill one luminaire's stripes with its own period when it is longer than the fill's.
+    """Fill one luminaire's dark stripes with its own period.
 
-    Returns (F, box, core) with ``F`` updated around the luminaire, or None when its
-    own period is not measurably longer.
+    Only a core thinner along the rolling axis than 0.7 of its width (one bright
+    stripe across a luminaire) is refilled. The period is measured on the
+    line-maximum profile of the core's columns, over the lines that continue the core
+    along the rolling axis: bright runs (above 5 % of the peak) separated by gaps no
+    longer than four times the core plus four lines (a dark stripe, for duties down to
+    0.2), within 1.2 widths plus two core heights of it (a round luminaire spans about
+    its width); a wider gap or a farther line ends the luminaire, so that a neighbour
+    along the rolling axis does not bring its own period.
+
+    Returns
+    -------
+    (F, box, core, period) or None
+        ``F`` updated around the luminaire, the new core's box (x, y, w, h) and mask,
+        and the period (lines); None when no period longer than the current fill is
+        found (a steady light, or stripes already filled).
     """
     H, W = A.shape
     x0, y0, w, h = box
-    # Lines near the core only (a few fill lengths): a neighbour along the rolling
-    # axis would bring its own period.
-    reach = int(min(3 * (h + L), 1.5 * p_max))
-    r_lo, r_hi = max(y0 - reach, 0), min(y0 + h + reach, H)
-    cols = A[r_lo:r_hi, x0:x0 + w]
-    m = cols.max(axis=1)
-    lines = np.flatnonzero(m > max(_SUPPORT * pk, 3.0 * noise))
-    if lines.size < 8:
+    if h >= 0.7 * w:
+        # A round core is a whole luminaire already: steady, or with stripes short
+        # enough for the initial fill.
         return None
-    f = measure_stripes(m[lines[0]:lines[-1] + 1], p_max=p_max)
-    if f is None or f.contrast < 0.3 or f.period <= 1.2 * max(L - 2, 1):
+    # Lines the luminaire can reach from this band: a round luminaire spans about
+    # its width along the rolling axis (its glow a little more).
+    mid = y0 + 0.5 * h
+    reach = 1.2 * w + 2 * h + 4
+    r_lo, r_hi = max(int(mid - reach), 0), min(int(mid + reach) + 1, H)
+    m = A[r_lo:r_hi, x0:x0 + w].max(axis=1)
+    lit = np.flatnonzero(m > max(_SUPPORT * pk, 3.0 * noise)) + r_lo
+    if lit.size < 8:
+        return None
+    m = np.concatenate((np.zeros(r_lo, m.dtype), m))   # index by window line
+    gap = 4 * h + 4
+    cut = np.flatnonzero(np.diff(lit) > gap)
+    starts = np.concatenate(([0], cut + 1))
+    ends = np.concatenate((cut, [lit.size - 1]))
+    j = int(np.searchsorted(lit[ends], y0))
+    j = min(j, starts.size - 1)
+    lo, hi = int(lit[starts[j]]), int(lit[ends[j]])
+    if hi - lo + 1 < 8:
+        return None
+    f = measure_stripes(m[lo:hi + 1], p_max=p_max)
+    if f is None or f.contrast < 0.3 or f.r2 < 0.3 or f.period <= 1.2 * max(L - 2, 1):
         return None
     L2 = int(math.ceil(f.period)) + 2
-    b_lo, b_hi = max(y0 - 2 * L2, 0), min(y0 + h + 2 * L2, H)
-    c_lo, c_hi = max(x0 - w // 2 - 2, 0), min(x0 + w + w // 2 + 2, W)
+    # Fill around the lit lines, and as far again across them as the core is wide (a
+    # bulb's glow, which carries the stripes too, is wider than its core).
+    b_lo, b_hi = max(lo - L2, 0), min(hi + L2 + 1, H)
+    c_lo, c_hi = max(x0 - w - 2, 0), min(x0 + 2 * w + 2, W)
     F = F.copy()
     local = cv2.morphologyEx(np.ascontiguousarray(A[b_lo:b_hi, c_lo:c_hi]), cv2.MORPH_CLOSE,
                              np.ones((L2, 1), np.uint8))
@@ -296,7 +324,7 @@ def _refill(A, F, free, box, seed, pk, L, noise, p_max):
     fill[1:-1, 1:-1] = free == 0
     _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, seed, 0, loDiff=0.5 * pk, upDiff=1e30,
                                              flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
-    return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
+    return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2, f.period
 
 
 def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
@@ -403,8 +431,8 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
     ext_r = math.hypot(s1 * math.sin(th), s2 * math.cos(th))
     a, b = max(s1, s2), min(s1, s2)
     # The stripes must cross the luminaire itself, not only the glow or the lit
-    # surroundings of its support: its outline spans at least half a period.
-    beacon = beacon and fit.period <= 2.0 * (2.0 * ext_r + 2.0)
+    # surroundings of its support: its outline spans at least 2/3 of a period.
+    beacon = beacon and fit.period <= 1.5 * (2.0 * ext_r + 2.0)
     n_br = 0
     if fit is not None:
         U = upper_envelope(prof.astype(np.float32), fit.period)
