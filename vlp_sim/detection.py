@@ -809,9 +809,14 @@ def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
             rad = max(m["ext_r"], m["ext_c"]) + 3
             centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
             cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
-    # Light the discs do not explain (above the background): a luminaire that is no
-    # sharp disc, or a dimmer one.
-    resid = float(roi.max() if free is None else cv2.minMaxLoc(roi, free)[1]) - bg
+    # Light the discs found do not explain (above the background): a luminaire that
+    # is no sharp disc (its bands were looked at, but gave no disc), or a dimmer one.
+    rest = np.full(roi.shape, 1, np.uint8)
+    for m in out:
+        rad = max(m["ext_r"], m["ext_c"]) + 3
+        centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
+        cv2.circle(rest, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
+    resid = float(cv2.minMaxLoc(roi, rest)[1]) - bg if rest.any() else 0.0
     return out, resid
 
 
@@ -1069,8 +1074,12 @@ def _window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_
             continue
         inside = [i for i, m in enumerate(discs)
                   if math.hypot(m["c"] - lc, m["r_"] - lr) < max(lum["radius"], m["radius"]) + 2.0]
-        good = [i for i in inside if discs[i]["quality"] >= 0.5
-                or (discs[i]["touch"] and discs[i]["rim_quality"] >= 0.5)]
+        # A disc cut by the image border has a short arc (low quality): it still wins
+        # when the luminaire is cut there too.
+        bx0, by0, bx1, by1 = lum["core_box"]
+        lum_cut = (c0 + bx0 <= 1 or c0 + bx1 >= shape_rf[1] - 2 or r0 + by0 <= 1 or r0 + by1 >= shape_rf[0] - 2)
+        good = [i for i in inside if discs[i]["quality"] >= 0.3
+                or (lum_cut and discs[i]["touch"] and discs[i]["rim_quality"] >= 0.5)]
         used.update(inside)
         if len(good) >= 2:
             # Two LEDs close together along the rolling axis, joined by the stripe fill.

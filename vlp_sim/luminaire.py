@@ -40,7 +40,9 @@ spans at least 2/3 of a period along the rolling axis).
 
 :func:`suppress_glow` then drops beacons that are the glow or a reflection of a
 brighter one: dimmer than 35 % of it, within three radii, with the same period
-(within 3 %) and the same stripe phase (within 0.15 of a period). Light reflected
+(within 3 %, or three standard errors) and the same stripe phase (within 0.15 of a
+period); or, anywhere in the frame, dimmer than 90 % of it, smaller, with the same
+duty, period (1 %) and phase (0.1 period). Light reflected
 by a fixture is read on the same lines at the same time as the lamp itself, so its
 stripes continue the lamp's exactly; a second LED on the same frequency would have
 to be in phase with the first to be mistaken for its glow.
@@ -236,9 +238,10 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         # The core is one bright stripe of a striped luminaire (or a whole steady
         # one): measure the period on its own columns and fill its dark stripes.
         P0 = None
+        extent = None
         refilled = _refill(A, F, free, (x0, y0, w, h), (px, py), pk, L, noise, p_max)
         if refilled is not None:
-            F, (x0, y0, w, h), core, P0 = refilled
+            F, (x0, y0, w, h), core, P0, extent = refilled
         area = int(np.count_nonzero(core))
         aspect = aspect_ratio(core)
         if aspect > MAX_ASPECT or area < 0.3 * w * h or not (d_min <= 2.0 * math.sqrt(area / math.pi) <= 1.5 * d_max):
@@ -254,6 +257,12 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         lum.pop("support_box")
         my, mx = max(h // 2, 2), max(w // 2, 2)
         free[max(y0 - my, 0):y0 + h + my, max(x0 - mx, 0):x0 + w + mx] = 0
+        if extent is not None:
+            # Its other stripes (a peaked luminaire's side stripes stay under half its
+            # peak, outside the core) over the lines it was found to light.
+            e0, e1, f0_, f1_ = extent
+            cm = max(w // 4, 1)
+            free[e0:e1, max(x0 - cm, 0):x0 + w + cm] = 0
         # Too elongated for a luminaire's image (a streak reflected by a fixture, a lit
         # edge) or outside the diameter range: kept, flagged, so that the sharp-disc
         # fragments inside it are not reported either.
@@ -278,10 +287,12 @@ def _refill(A, F, free, box, seed, pk, L, noise, p_max):
 
     Returns
     -------
-    (F, box, core, period) or None
+    (F, box, core, period, extent) or None
         ``F`` updated around the luminaire, the new core's box (x, y, w, h) and mask,
-        and the period (lines); None when no period longer than the current fill is
-        found (a steady light, or stripes already filled).
+        the period (lines) and the filled region (r0, r1, c0, c1: the luminaire's lit
+        lines, and as far again across them as its core is wide); None when no period
+        longer than the current fill is found (a steady light, or stripes already
+        filled).
     """
     H, W = A.shape
     x0, y0, w, h = box
@@ -324,7 +335,7 @@ def _refill(A, F, free, box, seed, pk, L, noise, p_max):
     fill[1:-1, 1:-1] = free == 0
     _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, seed, 0, loDiff=0.5 * pk, upDiff=1e30,
                                              flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
-    return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2, f.period
+    return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2, f.period, (b_lo, b_hi, c_lo, c_hi)
 
 
 def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
@@ -457,41 +468,44 @@ def suppress_glow(items: list[dict]) -> list[dict]:
     ``phase_line`` (absolute line of a rising edge, nan when unknown), ``duty``,
     ``beacon`` and ``method``.
 
-    Two rules, both requiring the same period (within 3 %) and a stripe phase that
+    Two rules, both requiring the same period (within 3 %, or three combined standard
+    errors when larger; never when that error exceeds 2 %) and a stripe phase that
     continues the brighter beacon's (within 0.15 period at the dimmer one's lines):
 
     - *glow*: dimmer than 35 % of it and within three radii (sum of both);
-    - *reflection*, anywhere in the frame: dimmer than 90 % of it, not a sharp disc
-      whose period was measured from its edges, and with the same duty (within 0.15),
-      so that a second LED on the same frequency but another duty is never taken
-      for a reflection.
+    - *reflection*, anywhere in the frame: dimmer than 90 % of it, smaller (radius
+      under 0.7 of it), with the same duty (within 0.1), period (within 1 %) and phase
+      (within 0.1 period): an LED of another ID (frequency or duty) is never taken for
+      a reflection; one with the same ID, smaller, dimmer and in phase by chance
+      (about one in five) would be.
     """
     order = sorted(range(len(items)), key=lambda i: -items[i]["level"])
     keep = []
 
-    def coherent(m, kk):
+    def coherent(m, kk, tol_p, tol_phase):
         P = kk["period"]
-        if abs(m["period"] / P - 1.0) > _GLOW_PERIOD:
+        # Same period within tol_p, or within three combined standard errors (a dim,
+        # peaked reflection fixes its own period poorly); a period known worse than
+        # to 2 % cannot tell.
+        se = math.hypot(m.get("period_std", 0.0) / m["period"], kk.get("period_std", 0.0) / P)
+        if se > 0.02 or abs(m["period"] / P - 1.0) > max(tol_p, 3.0 * se):
             return False
         dph = ((m["phase_line"] - kk["phase_line"]) / P) % 1.0
-        return min(dph, 1.0 - dph) <= _GLOW_PHASE
+        return min(dph, 1.0 - dph) <= tol_phase
 
     for i in order:
         m = items[i]
         drop = False
         if m["beacon"] and m["period"] > 0 and math.isfinite(m["phase_line"]):
-            precise_disc = m.get("method") == "disc" and m.get("fit") is None
             for k in keep:
                 kk = items[k]
                 if not (kk["beacon"] and kk["period"] > 0 and math.isfinite(kk["phase_line"])):
                     continue
-                if not coherent(m, kk):
-                    continue
                 near = math.hypot(m["c"] - kk["c"], m["r_"] - kk["r_"]) <= _GLOW_DIST * (m["radius"] + kk["radius"])
-                if near and m["level"] <= _GLOW_LEVEL * kk["level"]:
+                if near and m["level"] <= _GLOW_LEVEL * kk["level"] and coherent(m, kk, _GLOW_PERIOD, _GLOW_PHASE):
                     drop = True
-                elif (not precise_disc and m["level"] <= 0.9 * kk["level"]
-                      and abs(m["duty"] - kk["duty"]) <= 0.15):
+                elif (m["level"] <= 0.9 * kk["level"] and m["radius"] <= 0.7 * kk["radius"]
+                      and abs(m["duty"] - kk["duty"]) <= 0.1 and coherent(m, kk, 0.01, 0.1)):
                     drop = True
                 if drop:
                     break
