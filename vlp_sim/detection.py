@@ -1145,7 +1145,7 @@ def _keep(m):
         # A short arc fixes a disc poorly (low quality); at the image border that is
         # expected, elsewhere it is a fragment of something larger.
         if m["beacon"]:
-            return m["rim_quality"] >= 0.3 and (m["quality"] >= 0.3 or m["touch"])
+            return m["rim_quality"] >= 0.3 and (m["quality"] >= 0.3 or (m["touch"] and m["rim_quality"] >= 0.8))
         return m["quality"] >= 0.5 and m.get("isolated", False)
     # Without a sharp outline a luminaire counts only when its stripes are clear.
     return bool(m["beacon"]) and m["conf"] >= _ENVELOPE_MIN_CONF
