@@ -166,8 +166,17 @@ def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gr
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """Read an image file for :func:`locate`, with clear errors for bad files."""
+    """Read an image file for :func:`locate`, with clear errors for bad files.
+
+    Pixels are decoded as stored (``cv2.IMREAD_UNCHANGED``: 16-bit PNG and TIFF keep
+    their depth), then turned as the file's EXIF Orientation tag says
+    (:mod:`vlp_sim.exif`), so a rotated phone photo comes out as displayed, as
+    ``cv2.IMREAD_COLOR`` would give it. The readout direction of the result is then
+    the displayed one: detect with ``rolling_axis="auto"`` when unsure.
+    """
     import cv2
+
+    from .exif import apply_orientation, orientation
 
     p = Path(path)
     if not p.exists():
@@ -182,7 +191,7 @@ def read_image(path: str | Path) -> np.ndarray:
         raise VlpSimError(f"{path}: not a readable image (truncated or not PNG/JPEG/TIFF...)")
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]
-    return img
+    return apply_orientation(img, orientation(data))
 
 
 def _cmd_locate(args) -> int:
