@@ -1,18 +1,28 @@
-"""LED detection speed on one core: detect_leds + features against one cv2.threshold pass.
+"""LED detection speed on one core: detect_leds against cv2.threshold passes over the same frame.
 
-    .venv/bin/python benchmarks/bench_detection.py [--repeats 300] [--json results/bench_detection.json]
+    .venv/bin/python benchmarks/bench_detection.py [--repeats 300] [--photos [JPG ...]] [--json results/bench_detection.json]
 
-The frame is the paper's rig (2048 x 1536, uint8) rendered from x, y, z = (0.1, -0.1,
-0.3) m, yaw 30 degrees: two LEDs of ~55 and ~49 px diameter with 25- and 16.7-line
-stripes, plus the walls they light. ``--synthetic`` uses a closed-form frame with
-the same two LEDs instead (no Mitsuba needed). OpenCV is held to one thread
-(``cv2.setNumThreads(1)``), and the two timings alternate inside one loop, so the
-ratio compares like with like on a loaded machine.
+Two measurements, each as a ratio of medians within one loop that alternates the
+timings (``cv2.setNumThreads(1)``), so that a loaded machine slows both alike:
+
+1. **Render** (target <= 4 passes): the paper's rig (2048 x 1536, uint8) rendered
+   from x, y, z = (0.1, -0.1, 0.3) m, yaw 30 degrees: two LEDs of ~55 and ~49 px
+   diameter with 25- and 16.7-line stripes, plus the walls they light;
+   ``detect_leds`` + ``features("extended")`` against one ``cv2.threshold`` of the
+   frame. ``--synthetic`` uses a closed-form frame with the same two LEDs instead (no
+   Mitsuba needed).
+2. **Photos** (target <= 10 passes of the BGR threshold): each 33.6 MP development
+   photo as ``cv2.imread`` decodes it (7712 x 4352 x 3 uint8), ``detect_leds`` against
+   ``cv2.threshold`` of that BGR array (the target's unit) and, printed too, against
+   ``cv2.threshold`` of its grey version (one third of the bytes). ``--photos`` with no
+   paths takes the development photos (``../shared/realdata/luxapose`` or
+   ``$VLP_SIM_REALDATA/luxapose``); decoding is not timed.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -59,11 +69,60 @@ def synthetic_frame():
     return np.clip(np.round(img), 0, 255).astype(np.uint8), truth
 
 
+def _photo_paths(arg):
+    if arg is None:
+        return []
+    if arg:
+        return [Path(p) for p in arg]
+    env = os.environ.get("VLP_SIM_REALDATA")
+    roots = [Path(env)] if env else [p / "shared" / "realdata" for p in ROOT.parents]
+    for root in roots:
+        if (root / "luxapose").is_dir():
+            return sorted((root / "luxapose").glob("*.jpg"))
+    return []
+
+
+def bench_photos(paths, repeats):
+    """Per photo: median ms of detect_leds, BGR threshold and grey threshold, alternated."""
+    rows = []
+    for path in paths:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            print(f"{path}: not readable, skipped")
+            continue
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        obs = detect_leds(img)
+        t_det, t_bgr, t_grey = [], [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            detect_leds(img)
+            t1 = time.perf_counter()
+            cv2.threshold(img, 128, 255, cv2.THRESH_BINARY)
+            t2 = time.perf_counter()
+            cv2.threshold(grey, 128, 255, cv2.THRESH_BINARY)
+            t3 = time.perf_counter()
+            t_det.append(t1 - t0)
+            t_bgr.append(t2 - t1)
+            t_grey.append(t3 - t2)
+        det, bgr, gry = (1e3 * statistics.median(t) for t in (t_det, t_bgr, t_grey))
+        rows.append({"photo": path.name, "shape": list(img.shape), "detections": len(obs),
+                     "beacons": sum(o.is_beacon for o in obs), "detect_median_ms": round(det, 2),
+                     "threshold_bgr_median_ms": round(bgr, 3), "threshold_grey_median_ms": round(gry, 3),
+                     "ratio_vs_bgr_threshold": round(det / bgr, 2), "ratio_vs_grey_threshold": round(det / gry, 2),
+                     "repeats": repeats})
+        print(f"{path.name:42s} {img.shape[1]}x{img.shape[0]}x3: detect {det:7.1f} ms | "
+              f"BGR threshold {bgr:5.1f} ms -> {det / bgr:5.2f} passes (target <= 10) | "
+              f"grey threshold {gry:5.1f} ms -> {det / gry:5.1f} passes | beacons {rows[-1]['beacons']}")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=str(ROOT / "scenes" / "paper_rig.toml"))
     ap.add_argument("--synthetic", action="store_true", help="closed-form frame instead of a Mitsuba render")
     ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument("--photos", nargs="*", help="33.6 MP photos to time (no paths: the development photos)")
+    ap.add_argument("--photo-repeats", type=int, default=7)
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args()
 
@@ -99,11 +158,18 @@ def main() -> None:
         "period_error_rel": [round(e, 6) for e in period_err],
     }
     print(f"frame: {out['frame']} {img.shape[1]}x{img.shape[0]} {img.dtype}, LEDs found: {len(obs)}")
-    print(f"detect_leds + features: median {det_ms:.3f} ms (target <= 3 ms, one core)")
+    print(f"detect_leds + features: median {det_ms:.3f} ms (one core)")
     print(f"cv2.threshold:          median {thr_ms:.3f} ms")
-    print(f"ratio:                  {det_ms / thr_ms:.2f} (target <= 8)")
+    print(f"ratio:                  {det_ms / thr_ms:.2f} threshold passes (target <= 4)")
     print(f"centre error (px):      {', '.join(f'{e:.3f}' for e in centre_err)}")
     print(f"period error (rel):     {', '.join(f'{e:.2e}' for e in period_err)}")
+    photos = _photo_paths(args.photos)
+    if args.photos is not None:
+        if photos:
+            print("33.6 MP photos (ratios: detect_leds over one cv2.threshold of the BGR array, and of its grey version):")
+        else:
+            print("no photos found (give paths, or set VLP_SIM_REALDATA)")
+        out["photos"] = bench_photos(photos, args.photo_repeats)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
