@@ -109,7 +109,7 @@ class Frame:
             return a
         return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2GRAY)
 
-    def sample(self, n: int = 4000) -> np.ndarray:
+    def sample(self, n: int = 2000) -> np.ndarray:
         """About ``n`` grey pixels on a regular grid (for noise statistics)."""
         step = max(1, int(math.sqrt(self.H * self.W / float(n))))
         return self._grey(self.img[::step, ::step])
@@ -138,14 +138,15 @@ def reduction_factor(H: int, W: int, d_min: float) -> int:
     """Power of two by which to reduce an H x W frame for the search.
 
     Small frames (under 0.25 MP) are searched as they are; larger ones are reduced
-    while the reduced copy keeps at least 0.06 MP and an LED of the smallest diameter
-    (at least 10 px) still spans 2.5 reduced pixels.
+    while the reduced copy keeps at least 0.04 MP and an LED of the smallest diameter
+    (at least 10 px) still spans 1.25 reduced pixels: averaged over its block, even at
+    a duty of 0.2 it stays far above the search threshold unless it is itself near it.
     """
     if H * W < 250_000:
         return 1
     s = 1
     d = max(float(d_min), 10.0)
-    while s < 16 and H * W / (4 * s * s) >= 60_000 and d / (2 * s) >= 2.5:
+    while s < 16 and H * W / (4 * s * s) >= 40_000 and d / (2 * s) >= 1.25:
         s *= 2
     return s
 

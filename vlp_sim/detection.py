@@ -60,10 +60,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import luminaire
-from .candidates import Frame, find_blobs, reduction_factor, split_large, vote_axis
+from . import combine, luminaire
+from .candidates import Frame, find_blobs, reduction_factor, vote_axis
 from .config import VlpSimError
-from .stripes import measure_stripes
 
 __all__ = ["LedObservation", "detect_leds", "FEATURES_PAPER", "FEATURES_EXTENDED"]
 
@@ -79,10 +78,6 @@ _STEPS = np.arange(_WALK + 1)
 _BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
 _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
 _P_MAX = 200.0       # longest stripe period searched (lines)
-_NON_BEACON_MAX = 0.45  # confidence cap of a steady (unmodulated) light
-_ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
-_BIG_WINDOW = 384     # px: candidate regions larger than this either way ...
-_BIG_AREA = 1_000_000  # ... and than this (px^2) are reduced to their compact cores
 
 
 @dataclass(frozen=True)
@@ -749,7 +744,7 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     return {"c": gcx, "r_": gcy, "ext_c": ext_c, "ext_r": ext_r, "area": math.pi * a_ax * b_ax,
             "stripes": n_bright, "duty": min(max(duty, 0.0), 1.0), "period": float(P),
             "conf": min(max(conf, 0.0), 1.0), "touch": touch, "radius": float(r),
-            "quality": float(quality), "rim_quality": float(rim_q), "level": plateau, "period_se": float(P_se) if P > 0 else math.inf,
+            "quality": float(quality), "rim_quality": float(rim_q), "level": plateau, "bg": float(bg), "period_se": float(P_se) if P > 0 else math.inf,
             "n_edges": n_edges, "striped": bool(striped), "profile": (lev, nv, vr + r0), "rise": rise + r0,
             "edge_w": float(edge_w), "method": "disc"}
 
@@ -757,13 +752,12 @@ def _measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
 def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
     """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
 
-    Returns the discs (``_measure`` dicts) and the brightest level (above ``bg``) that
-    none of them explains.
+    Returns the discs (``_measure`` dicts).
     """
     r0, c0 = box
     H, W = roi.shape
     if H < 2 or W < 3:
-        return [], 0.0
+        return []
     edge_valid = (c0 > 0, c0 + W < img_shape[1])
     S = cv2.integral(roi, sdepth=cv2.CV_64F)
     origin = (0.5 * W, 0.5 * H)
@@ -809,15 +803,7 @@ def _analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
             rad = max(m["ext_r"], m["ext_c"]) + 3
             centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
             cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
-    # Light the discs found do not explain (above the background): a luminaire that
-    # is no sharp disc (its bands were looked at, but gave no disc), or a dimmer one.
-    rest = np.full(roi.shape, 1, np.uint8)
-    for m in out:
-        rad = max(m["ext_r"], m["ext_c"]) + 3
-        centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
-        cv2.circle(rest, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
-    resid = float(cv2.minMaxLoc(roi, rest)[1]) - bg if rest.any() else 0.0
-    return out, resid
+    return out
 
 
 # -------------------------------------------------------------------- candidates
@@ -842,56 +828,6 @@ def _merge_boxes(boxes, max_gap):
     return [tuple(int(v) for v in b) for b in boxes]
 
 
-def _merge_bands(boxes, max_gap):
-    """Union of boxes (r0, r1, c0, c1) that could be bands of one LED: overlapping across
-    the lines by half the narrower one and at most ``max_gap`` lines apart along them
-    (a dark stripe) when both are band-like (no longer than ``max_gap`` lines, one
-    bright stripe at most), else at most 8 lines apart. Long lit structures then do
-    not chain windows across the frame."""
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        out = []
-        for b in sorted(boxes):
-            for m in out:
-                ov = min(b[3], m[3]) - max(b[2], m[2])
-                gap = max(b[0] - m[1], m[0] - b[1])
-                band_like = b[1] - b[0] <= max_gap and m[1] - m[0] <= max_gap
-                if ov >= 0.5 * min(b[3] - b[2], m[3] - m[2]) and gap <= (max_gap if band_like else 8):
-                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
-                    merged = True
-                    break
-            else:
-                out.append(b)
-        boxes = out
-    return [tuple(int(v) for v in b) for b in boxes]
-
-
-def _windows(blobs, roll_rows: bool, shape_rf, max_gap: int, R, bg, thr_r, s):
-    """Analysis windows (rolling frame: r0, r1, c0, c1) from the blobs' boxes (image v0, v1, u0, u1).
-
-    Boxes that could be bands of one LED are joined; a joined region larger than
-    ``_BIG_WINDOW`` px either way and ``_BIG_AREA`` px^2 in all (a lit ceiling, a
-    window: analysing it at full resolution would cost more than the rest of the
-    frame) is replaced by its compact bright cores
-    (:func:`vlp_sim.candidates.split_large`).
-    """
-    Hr, Wr = shape_rf
-    boxes = [[v0, v1, u0, u1] if roll_rows else [u0, u1, v0, v1] for v0, v1, u0, u1, *_ in blobs]
-    out = []
-    for r0, r1, c0, c1 in _merge_bands(boxes, max_gap):
-        if max(r1 - r0, c1 - c0) > _BIG_WINDOW and (r1 - r0) * (c1 - c0) > _BIG_AREA:
-            out.extend(split_large(R, (r0, r1, c0, c1), bg, thr_r, s, roll_rows, max_gap))
-            continue
-        size = max(r1 - r0, c1 - c0)
-        pad_c = 6
-        pad_r = 6 + int(min(0.25 * size, max_gap))  # dark caps of the disc along the rolling axis
-        out.append((r0 - pad_r, r1 + pad_r, c0 - pad_c, c1 + pad_c))
-    out = [(max(r0, 0), min(r1, Hr), max(c0, 0), min(c1, Wr)) for r0, r1, c0, c1 in out]
-    return _merge_boxes([list(b) for b in out if b[1] > b[0] and b[3] > b[2]], 0)
-
-
 def _noise_threshold(s, full):
     """Background level, noise sigma and candidate threshold from a sparse grey sample ``s``."""
     s = s.ravel()
@@ -904,251 +840,6 @@ def _noise_threshold(s, full):
     bg = p30
     floor = 0.04 * full
     return bg, sigma, bg + max(8.0 * sigma, floor), floor
-
-
-# ------------------------------------------------------------- one window, both paths
-
-
-def _contiguous_profile(lev, nv, rows):
-    """A line profile on consecutive lines (missing ones interpolated, weight 0)."""
-    r0 = int(rows[0])
-    n = int(rows[-1]) - r0 + 1
-    if n == rows.size:
-        return np.asarray(lev, np.float64), np.asarray(nv, np.float64), r0
-    p = np.interp(np.arange(r0, r0 + n), rows, lev)
-    w = np.zeros(n)
-    w[rows - r0] = nv
-    return p, w, r0
-
-
-def _disc_stripes(m, p_max):
-    """Stripe evidence and period for a sharp disc (``_measure`` result, updated in place).
-
-    A disc whose edge-time fit is precise (at least 4 edges, standard error under 0.3 %
-    of the period) keeps it: on flat, sharp discs that fit is exact to ~1e-4.
-    Otherwise the disc's line profile also goes through
-    :func:`vlp_sim.stripes.measure_stripes`, and the estimate with the smaller standard
-    error is kept.
-    """
-    lev, nv, rows = m["profile"]
-    m["fit"] = None
-    m["contrast"] = math.nan
-    m["phase_line"] = math.nan
-    edge = m["period"] > 0
-    if edge and m["n_edges"] >= 4 and m["period_se"] <= 3e-3 * m["period"]:
-        m["beacon"], m["period_std"], m["phase_line"] = True, m["period_se"], m["rise"]
-        m["contrast"] = float(np.clip(1.0 - np.min(lev) / max(m["level"], 1e-12), 0.0, 1.0))
-        return m
-    fit = None
-    if rows.size >= 8:
-        p, w, r0 = _contiguous_profile(lev, nv, rows)
-        fit = measure_stripes(np.maximum(p, 0.0), w, p_max=p_max,
-                              period_guess=m["period"] if edge else None)
-    m["fit"] = fit
-    if fit is not None:
-        m["contrast"] = fit.contrast
-    harmonic = luminaire.is_beacon(fit) and _stripe_quality(fit) >= 0.3
-    if edge and m["quality"] >= 0.5:
-        # Edges repeat on a well-fitted disc: a beacon. Its period is the better
-        # determined of the two estimates.
-        m["beacon"] = True
-        se = m["period_se"] if math.isfinite(m["period_se"]) else 0.25 * m["period"]
-        if harmonic and fit.period_std < se:
-            m["period"], m["period_std"], m["phase_line"] = fit.period, fit.period_std, fit.phase + r0
-        else:
-            m["period_std"], m["phase_line"] = se, m["rise"]
-        return m
-    if harmonic:
-        m["beacon"] = True
-        m["period"], m["period_std"], m["phase_line"] = fit.period, fit.period_std, fit.phase + r0
-        m["duty"] = min(max(fit.duty, 0.0), 1.0) if m["n_edges"] < 3 else m["duty"]
-        m["conf"] = m["quality"] * 0.95 * _stripe_quality(fit) * (0.5 if m["touch"] else 1.0)
-        return m
-    m["period"] = 0.0
-    m["period_std"] = 0.0
-    # No period. Stripes are seen when a line inside the disc falls below 30 % of the
-    # disc's level between lines above 70 % (a dark stripe), or when the level steps
-    # between those within a few lines (an exposure ramp); a steady lamp's shading
-    # towards its rim does neither.
-    # Only a disc shorter than two of the longest periods searched can show stripes
-    # without showing their period.
-    rel = lev / max(m["level"], 1e-12)
-    m["beacon"] = bool(m["striped"] and m["rim_quality"] >= 0.5 and m["ext_r"] <= p_max
-                       and (_dark_stripe(rel) or _sharp_step(rel)))
-    if not m["beacon"]:
-        m["conf"] = min(m["conf"], _NON_BEACON_MAX)
-    return m
-
-
-def _dark_stripe(rel):
-    """A sample under 0.3 between two samples over 0.7."""
-    hi = np.flatnonzero(rel >= 0.7)
-    return bool(hi.size >= 2 and np.any(rel[hi[0]:hi[-1] + 1] < 0.3))
-
-
-def _sharp_step(rel, max_lines=6):
-    """A step between under 0.2 and over 0.8 within ``max_lines`` samples (an exposure
-    ramp of a few lines, not a shading over tens)."""
-    lo = np.flatnonzero(rel <= 0.2)
-    hi = np.flatnonzero(rel >= 0.8)
-    if lo.size == 0 or hi.size == 0:
-        return False
-    # Nearest low sample to each high one.
-    j = np.searchsorted(lo, hi)
-    d = np.full(hi.size, np.inf)
-    ok = j < lo.size
-    d[ok] = lo[j[ok]] - hi[ok]
-    ok = j > 0
-    d[ok] = np.minimum(d[ok], hi[ok] - lo[j[ok] - 1])
-    return bool(d.min() <= max_lines)
-
-
-def _stripe_quality(fit):
-    """In (0, 1]: how firmly the fitted stripes fix a period (contrast, fit, standard error)."""
-    rel = fit.period_std / fit.period
-    return (min(fit.contrast / 0.6, 1.0) * min(fit.r2 / 0.8, 1.0) * min(fit.cycles / 2.5, 1.0)
-            / (1.0 + (rel / 0.02) ** 2))
-
-
-def _from_luminaire(lum, r0, c0, shape_rf):
-    """A luminaire (:func:`vlp_sim.luminaire.analyse_window`) as a detection record."""
-    fit = lum["fit"]
-    Hr, Wr = shape_rf
-    gc, gr = lum["c"] + c0, lum["r_"] + r0
-    touch = bool(lum["touch"] or gc - lum["ext_c"] < 0.5 or gc + lum["ext_c"] > Wr - 1.5
-                 or gr - lum["ext_r"] < 0.5 or gr + lum["ext_r"] > Hr - 1.5)
-    beacon = lum["beacon"]
-    r = lum["radius"]
-    # Outline quality from the centre's standard error: the ellipse's radial rms over
-    # the square root of half its chord ends; the core's centroid (too few chord
-    # ends) is taken as good to a third of the radius.
-    if math.isfinite(lum["outline_rms"]) and lum["n_outline"] >= 6:
-        centre_se = max(lum["outline_rms"], 0.1) * math.sqrt(2.0 / lum["n_outline"])
-    else:
-        centre_se = 0.3 * r
-    geo = 1.0 / (1.0 + (centre_se / 1.0) ** 2)
-    conf = 0.95 * geo * (_stripe_quality(fit) if beacon else 1.0)
-    if touch:
-        conf *= 0.5
-    if not beacon:
-        conf = min(conf, _NON_BEACON_MAX)
-    return {"c": gc, "r_": gr, "ext_c": lum["ext_c"], "ext_r": lum["ext_r"],
-            "area": lum["area"], "stripes": lum["stripes"],
-            "duty": min(max(fit.duty, 0.0), 1.0) if fit is not None else 1.0,
-            "period": fit.period if beacon else 0.0, "period_std": fit.period_std if beacon else 0.0,
-            "conf": conf, "touch": touch, "radius": r, "quality": geo, "level": lum["peak"],
-            "beacon": beacon, "contrast": fit.contrast if fit is not None else 0.0,
-            "phase_line": lum["phase_line"] + r0 if beacon else math.nan, "method": "envelope", "fit": fit}
-
-
-def _window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_max):
-    """Detections of one window: sharp discs, and luminaire envelopes where discs do not explain it."""
-    r0, r1, c0, c1 = box
-    roi = frame.crop_grey(r0, r1, c0, c1) if roll_rows else np.ascontiguousarray(frame.crop_grey(c0, c1, r0, r1).T)
-    if roi.shape[0] < 2 or roi.shape[1] < 3 or not float(roi.max()) > thr:
-        return []
-    ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
-    bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
-    discs, resid = _analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg)
-    for m in discs:
-        _disc_stripes(m, p_max)
-    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and resid < _PEEL_FRACTION * max(
-            m["level"] for m in discs):
-        # Sharp striped discs explain the window's light (renders, clean cameras): the
-        # envelope path would find the same LEDs, less precisely.
-        return discs
-    lums = luminaire.analyse_window(roi, bg, sigma, floor, p_max=p_max, d_min=d_min, d_max=d_max,
-                                    edge_valid=(c0 > 0, c1 < shape_rf[1]))
-    out, used = [], set()
-    for lum in lums:
-        lc, lr = lum["c"] + c0, lum["r_"] + r0
-        if lum["rejected"]:
-            # Not a luminaire (a streak, a lit edge): the discs inside it are its
-            # fragments, unless they are sharp and cover most of it (LEDs in a row
-            # along the rolling axis, joined by the stripe fill).
-            bx0, by0, bx1, by1 = lum["core_box"]
-            ins = [i for i, m in enumerate(discs)
-                   if bx0 - 2 <= m["c"] - c0 <= bx1 + 2 and by0 - 2 <= m["r_"] - r0 <= by1 + 2]
-            if ins and _coverage(lum["core"], (bx0 + c0, by0 + r0), [discs[i] for i in ins]) < 0.7:
-                used.update(ins)
-            continue
-        inside = [i for i, m in enumerate(discs)
-                  if math.hypot(m["c"] - lc, m["r_"] - lr) < max(lum["radius"], m["radius"]) + 2.0]
-        # A disc cut by the image border has a short arc (low quality): it still wins
-        # when the luminaire is cut there too.
-        bx0, by0, bx1, by1 = lum["core_box"]
-        lum_cut = (c0 + bx0 <= 1 or c0 + bx1 >= shape_rf[1] - 2 or r0 + by0 <= 1 or r0 + by1 >= shape_rf[0] - 2)
-        good = [i for i in inside if discs[i]["quality"] >= 0.3
-                or (lum_cut and discs[i]["touch"] and discs[i]["rim_quality"] >= 0.5)]
-        used.update(inside)
-        if len(good) >= 2:
-            # Two LEDs close together along the rolling axis, joined by the stripe fill.
-            out.extend(discs[i] for i in good)
-        elif len(good) == 1 and 0.6 <= discs[good[0]]["radius"] / max(lum["radius"], 1e-9) <= (
-                math.inf if discs[good[0]]["touch"] else 1.6):
-            # (At the image border the envelope sees only the visible part.)
-            m = discs[good[0]]
-            fit = lum["fit"]
-            if not m["beacon"] and lum["beacon"]:
-                # The disc's own profile missed the stripes the luminaire's support shows.
-                m.update(beacon=True, period=fit.period, period_std=fit.period_std, contrast=fit.contrast,
-                         phase_line=lum["phase_line"] + r0, fit=fit,
-                         conf=m["quality"] * 0.95 * _stripe_quality(fit) * (0.5 if m["touch"] else 1.0))
-            elif m["beacon"] and lum["beacon"] and m["period"] > 0 and fit.period_std < m["period_std"]:
-                # The support (glow included) spans more lines than the disc: a better period.
-                m.update(period=fit.period, period_std=fit.period_std, phase_line=lum["phase_line"] + r0, fit=fit)
-            out.append(m)
-        else:
-            out.append(_from_luminaire(lum, r0, c0, shape_rf))
-    out.extend(m for i, m in enumerate(discs) if i not in used)
-    for m in out:
-        if m.get("method") == "disc" and not m["beacon"] and m["quality"] >= 0.5:
-            m["isolated"] = _isolated(frame, roll_rows, bg, m)
-    return out
-
-
-def _coverage(core, origin, discs):
-    """Fraction of the pixels of ``core`` (bool mask at ``origin`` = (c, r), rolling frame) inside ``discs``."""
-    cov = np.zeros(core.shape, np.uint8)
-    for m in discs:
-        if m["rim_quality"] < 0.5:
-            continue
-        centre = (int(round((m["c"] - origin[0]) * 16)), int(round((m["r_"] - origin[1]) * 16)))
-        cv2.circle(cov, centre, int(round(m["radius"] * 16)), 1, thickness=-1, shift=4)
-    n = int(np.count_nonzero(core))
-    return float(np.count_nonzero(cov.view(bool) & core)) / n if n else 0.0
-
-
-def _isolated(frame, roll_rows, bg, m):
-    """Whether a disc stands out from its surroundings: a ring from 1.25 to 1.5 radii (+1 to
-    +3 px) around it stays under a quarter of its level. A lamp does; a corner of a lit
-    wall or window, which a disc fit can also match, does not. At least a fifth of the
-    ring must lie in the frame."""
-    c, r, rad = m["c"], m["r_"], m["radius"]
-    cx, cy = (c, r) if roll_rows else (r, c)
-    r_in, r_out = 1.25 * rad + 1.0, 1.5 * rad + 3.0
-    x0, x1 = max(int(cx - r_out), 0), min(int(cx + r_out) + 2, frame.W)
-    y0, y1 = max(int(cy - r_out), 0), min(int(cy + r_out) + 2, frame.H)
-    if x1 <= x0 or y1 <= y0:
-        return False
-    yy, xx = np.ogrid[y0:y1, x0:x1]
-    d2 = (xx - cx) ** 2 + (yy - cy) ** 2
-    ring = (d2 >= r_in * r_in) & (d2 <= r_out * r_out)
-    if ring.sum() < 0.2 * math.pi * (r_out * r_out - r_in * r_in):
-        return False
-    return float(frame.crop_grey(y0, y1, x0, x1)[ring].mean()) - bg < 0.25 * m["level"]
-
-
-def _keep(m):
-    """Whether a detection is reported: beacons with a fitted outline; steady lights only as sharp discs."""
-    if m.get("method") == "disc":
-        # A short arc fixes a disc poorly (low quality); at the image border that is
-        # expected, elsewhere it is a fragment of something larger.
-        if m["beacon"]:
-            return m["rim_quality"] >= 0.3 and (m["quality"] >= 0.3 or (m["touch"] and m["rim_quality"] >= 0.8))
-        return m["quality"] >= 0.5 and m.get("isolated", False)
-    # Without a sharp outline a luminaire counts only when its stripes are clear.
-    return bool(m["beacon"]) and m["conf"] >= _ENVELOPE_MIN_CONF
 
 
 # ------------------------------------------------------------------------- public
@@ -1235,9 +926,9 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     shape_rf = (H, W) if roll_rows else (W, H)
     max_gap = int(min(_MAX_DARK_GAP, d_max))
     found = []
-    for box in _windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s):
-        found.extend(_window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX))
-    found = [m for m in _dedupe(found) if _keep(m)]
+    for box in combine.windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s):
+        found.extend(combine.window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX))
+    found = [m for m in _dedupe(found) if combine.keep(m)]
     for m in found:
         m.setdefault("period_std", 0.0)
         m.setdefault("phase_line", math.nan)
@@ -1265,30 +956,9 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
             touches_border=bool(m["touch"]), radius_px=float(m["radius"]), rolling_axis=axis,
             period_std_rows=float(m["period_std"]) if beacon and m["period"] > 0 else 0.0,
             is_beacon=beacon, stripe_contrast=float(contrast) if math.isfinite(contrast) else 0.0,
-            mean_bgr=_mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
+            mean_bgr=combine.mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
     obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
     return obs
-
-
-def _mean_bgr(frame, bbox, center, m):
-    """Mean B, G, R of the luminaire's lit pixels: inside its outline, above half its level."""
-    u0, v0, u1, v1 = bbox
-    px = frame.crop(v0, v1 + 1, u0, u1 + 1)
-    if px.size == 0:
-        return (0.0, 0.0, 0.0)
-    grey = cv2.cvtColor(px, cv2.COLOR_BGR2GRAY) if px.ndim == 3 else px
-    inside = np.zeros(grey.shape, np.uint8)
-    rad = max(m["radius"], 1.0)
-    cv2.circle(inside, (int(round((center[0] - u0) * 16)), int(round((center[1] - v0) * 16))),
-               int(round(rad * 16)), 1, thickness=-1, shift=4)
-    if not inside.any():
-        inside[:] = 1
-    top = cv2.minMaxLoc(grey, inside)[1]
-    lit = cv2.compare(grey, 0.5 * top, cv2.CMP_GT) & inside
-    mean = cv2.mean(px, lit if lit.any() else inside)
-    if px.ndim == 3:
-        return (float(mean[0]), float(mean[1]), float(mean[2]))
-    return (float(mean[0]),) * 3
 
 
 def _dedupe(found):

@@ -103,26 +103,6 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
     return gv, gu
 
 
-def line_profile_fit(A: np.ndarray, noise: float, p_max: float) -> StripeFit | None:
-    """Stripes of a window's line-maximum profile (used to size the stripe fill).
-
-    Only the 3 ``p_max`` lines around the brightest line are used: enough periods for
-    a rough period, at a bounded cost in large windows.
-    """
-    sm = cv2.blur(A, (5, 1)) if A.shape[1] >= 5 else A
-    m = sm.max(axis=1)
-    j = int(np.argmax(m))
-    half = int(1.5 * p_max)
-    m = m[max(j - half, 0):j + half + 1]
-    mx = float(m.max())
-    if not mx > 0:
-        return None
-    lines = np.flatnonzero(m > max(_SUPPORT * mx, 3.0 * noise))
-    if lines.size < 8:
-        return None
-    return measure_stripes(m[lines[0]:lines[-1] + 1], p_max=p_max)
-
-
 def _ellipse(points: np.ndarray):
     """Direct least-squares ellipse with one pass of outlier rejection.
 
