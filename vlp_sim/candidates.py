@@ -20,7 +20,11 @@ reduced copy and votes on the readout direction.
   along v and along u (:func:`vlp_sim.luminaire.axis_gradients`). Stripes lie across
   the rolling axis, so a striped LED varies far more along it; round unstriped
   lights vote about equally both ways, and each blob's vote is weighted by its
-  peak level so that the lamps, not the dimly lit room, decide.
+  peak level so that the lamps, not the dimly lit room, decide. The stripe
+  direction must win by a factor :data:`AXIS_MARGIN`, else the answer is "rows".
+- :func:`split_large` replaces a candidate region over 1 MP (a lit ceiling, a
+  window, a beam, or a very large luminaire) by its compact bright cores, so that
+  lit surfaces are not analysed at full resolution.
 """
 from __future__ import annotations
 

@@ -1,35 +1,50 @@
 """Finding rolling-shutter LED images and measuring their stripes (DESIGN.md section 6, steps 1-3).
 
-A PWM-driven round LED seen by a rolling-shutter sensor is a disc cut into bright
-and dark bands across the rolling axis: every readout line ("row" below, whatever
-the rolling axis) carries one on-fraction ``w(r)`` of the LED's light. This module
-turns a frame into one :class:`LedObservation` per LED image:
+A PWM-driven LED seen by a rolling-shutter sensor is cut into bright and dark bands
+across the rolling axis: every readout line ("row" below, whatever the rolling axis)
+carries one on-fraction ``w(r)`` of the LED's light. :func:`detect_leds` turns a
+frame, a render or a camera photo, into one :class:`LedObservation` per luminaire:
 
-1. **Candidates** (whole frame, one cheap pass): pixels above a noise-based
-   threshold are listed with ``cv2.threshold`` (``cv2.compare`` for 16-bit and
-   float frames) and ``cv2.findNonZero``, and clustered on a 16 x 16 px grid.
-   Clusters whose extents overlap across the lines and lie less than a dark stripe
-   apart along the rolling axis are joined: the bands of one LED are separated by
-   dark stripes up to ~150 lines long.
-2. **Bands** (full resolution, inside each candidate's window only): threshold at
+1. **Search** (:mod:`vlp_sim.candidates`): the frame is averaged down (2x2 area
+   steps, about one threshold pass over it) and regions above a noise-based
+   threshold are listed; a colour frame is converted to grey only where it is
+   looked at. The readout direction, unless given, is voted from the stripes of the
+   brightest regions. Regions that could be bands of one LED are joined into
+   windows; regions over 1 MP (lit ceilings, windows) are reduced to their compact
+   bright cores.
+2. **Sharp discs** (this module, inside each window at full resolution): threshold at
    half of the window's own bright level (never an absolute level: an LED lights
    the wall next to it at up to ~10 % of its brightness) and label the bright
    bands. A second, dimmer LED in the same window is searched for after blanking
-   the first (if it reaches 20 % of its level).
-3. **Grouping**: bands whose cross-line extents overlap are merged into one LED
-   when the edge points of both fit one circle, or one ellipse (a tilted camera),
-   and the dark gaps between bands repeat as a PWM period does. Two LEDs side by
-   side never share a band.
-4. **Disc fit**: per line, sub-pixel crossings of half the line's own level give
-   the left/right chord ends; a circle (Kasa, then Gauss-Newton), or an ellipse
-   when it fits clearly better, through them gives the centre of the *whole* disc,
-   even where its top or bottom lies in a dark stripe.
-5. **Stripes**: the on-fraction profile (mean of the pixels wholly inside the disc
+   the first (if it reaches 20 % of its level). Bands whose cross-line extents
+   overlap are merged into one LED when the edge points of both fit one circle, or
+   one ellipse (a tilted camera), and the dark gaps between bands repeat as a PWM
+   period does; per line, sub-pixel crossings of half the line's own level give the
+   chord ends, and a circle (Kasa, then Gauss-Newton) or an ellipse through them
+   gives the centre of the *whole* disc, even where its top or bottom lies in a
+   dark stripe. The on-fraction profile (mean of the pixels wholly inside the disc
    on each line, over the plateau level) is cut at 0.5; rising and falling
    crossings, interpolated between lines, are fitted jointly as ``a + k P`` and
    ``a + k P + W``: ``P`` is the stripe period, ``W / P`` the duty ratio. The
    exposure blur (a linear ramp of ``T_exp / T_row`` lines) is symmetric, so the
    half-level crossings do not move with it.
+3. **Luminaires that are no sharp discs** (:mod:`vlp_sim.luminaire`): bulbs with a
+   saturated core and glow, soft or vignetted lamps. Their dark stripes are filled
+   along the rolling axis with their own period, the outline is an ellipse through
+   the half-peak chord ends of the fully lit lines, and the stripes are measured on
+   the envelope-normalised line profile (:mod:`vlp_sim.stripes`).
+4. **Combination and report** (:mod:`vlp_sim.combine`): per window, the sharp-disc
+   results stand where they explain the light; otherwise each luminaire takes the
+   disc fitted inside it when there is a good one, its own outline when not. The
+   period is the better determined of the disc's edge fit and the profile fit.
+   Glow and reflections that repeat a brighter beacon's stripes are dropped
+   (:func:`vlp_sim.luminaire.suppress_glow`); steady lights are reported only as
+   sharp, isolated discs, flagged.
+
+Why this module is long (~1000 lines): the sharp-disc path of step 2 is one
+algorithm whose pieces share the per-line band arrays (:class:`_Bands`) and the
+window's integral image; splitting it would spread one data structure over several
+files. What real photos added lives in the four modules named above.
 
 Everything is computed in a "rolling frame" in which stripes are horizontal (the
 image itself for ``rolling_axis="rows"``, its transpose for ``"columns"``) and
@@ -48,6 +63,11 @@ Limitations (measured with the tests' synthetic frames):
   with the measured rim width, and very soft rims are dropped as reflections).
 - An LED dimmer than 20 % of a brighter one in the same window (overlapping across
   the lines and less than ~200 lines away along them) is taken for wall glow.
+- An LED shorter than about 1.5 of its stripe periods shows stripes but no period
+  (``stripe_period_rows`` 0); when it also lies partly in a dark stripe, its visible
+  part fits a disc poorly and it may not be reported at all.
+- The readout direction is voted from stripes; a frame whose LEDs all show fewer
+  than about two stripes gets ``"rows"``.
 - The centre is that of the fitted ellipse; under perspective the image of the
   LED's centre is off it by ~(r/Z)^2 f tan(tilt), ~0.05 px for the paper's rig at 5
   degrees of tilt.
@@ -82,45 +102,81 @@ _P_MAX = 200.0       # longest stripe period searched (lines)
 
 @dataclass(frozen=True)
 class LedObservation:
-    """One LED image found in a frame.
+    """One luminaire image found in a frame.
 
     Coordinates follow OpenCV: pixel (0, 0) is centred at (u, v) = (0.0, 0.0),
-    u to the right, v down.
+    u to the right, v down. "Lines" are the readout lines: image rows when
+    ``rolling_axis`` is ``"rows"``, image columns when it is ``"columns"``.
 
     Attributes
     ----------
     center_px : tuple of float
-        (u, v) of the centre of the whole filled LED disc (px), from the disc/ellipse
-        fit to the chord ends; not the centroid of the bright stripes.
+        (u, v) of the centre of the luminaire's image (px), from an outline fit that
+        does not depend on the stripe phase: for a sharp disc, the disc or ellipse
+        through its chord ends; for a luminaire that is none (a bulb with a saturated
+        core and glow, a soft or vignetted lamp), the ellipse through the half-peak
+        crossings of its fully lit lines (``method``). Not the centroid of the
+        bright stripes.
     bbox : tuple of int
-        (u0, v0, u1, v1): inclusive pixel bounds of the fitted disc, clipped to the image.
+        (u0, v0, u1, v1): inclusive pixel bounds of the fitted outline, clipped to the
+        image.
     area_px : float
-        Area of the fitted (whole) disc, ``pi a b`` (px^2); for a disc cut by the
+        Area of the fitted (whole) outline, ``pi a b`` (px^2); for a disc cut by the
         border this is the area of the whole fitted disc, not of its visible part.
     bright_stripes : int
-        Number of bright stripes crossing the region (partial ones at the disc's
-        top and bottom included).
+        Number of bright stripes crossing the outline (partial ones at its ends
+        included).
     duty_ratio : float
         Bright fraction along the rolling axis, in [0, 1]: ``W / P`` from the stripe
-        edges when the period is measured (blur-free), else the fraction of the
-        disc's lines brighter than half the plateau.
+        edges of a sharp disc when its period is measured (blur-free); else the bright
+        fraction of the fitted stripe waveform (envelope path) or of the disc's lines
+        above half the plateau.
     stripe_period_rows : float
-        Stripe period in lines along the rolling axis (sub-line precision); 0.0 when
-        it cannot be measured: fewer than three stripe edges inside the disc (an
-        LED image shorter than about one period), or edges that do not repeat.
+        Stripe period in lines along the rolling axis (sub-line precision); 0.0 when it
+        cannot be measured (an LED image shorter than about 1.5 periods, edges that do
+        not repeat) and always for a steady light (``is_beacon`` False). Estimated by
+        the edge-time fit of a sharp disc when that is precise (4+ edges, standard
+        error under 0.3 %), else by the envelope-normalised harmonic fit of
+        :mod:`vlp_sim.stripes` on the disc's or the luminaire's line profile, which
+        ever has the smaller standard error.
     confidence : float
-        In [0, 1]: a base times fit-quality factors (rim residual, rim sharpness,
-        how well the visible arc fixes the centre). Base 0.95 for a striped LED with
-        a measured period (so >= 0.6 for a good fit), 0.55 when stripes are seen but
-        the period cannot be measured (one or two edges), 0.45 x (1 - diameter /
-        150 px) for a sharp disc without stripes (an LED smaller than one stripe
-        period, or not an LED at all: moderate for small discs, < 0.3 for discs too
-        large to fit inside any supported bright stripe). Halved when the disc is
-        cut by the image border. Below 0.3: probably not usable as an LED.
+        In [0, 1]. Beacons: 0.95 times quality factors. For a sharp disc, the rim
+        residual, rim sharpness, point count and how well the visible arc fixes the
+        centre (a good fit gives >= 0.6); 0.55 instead of 0.95 when stripes are seen
+        but the period cannot be measured. For a luminaire outlined by its envelope,
+        the centre's standard error from the outline fit and the stripes' clarity
+        (contrast, variance explained, periods spanned, relative standard error of the
+        period); such a luminaire is reported only from 0.3. Steady lights (not
+        beacons): at most 0.45, ``0.45 x (1 - diameter / 150 px)`` times the fit
+        quality for a sharp disc (an LED smaller than one stripe period, or a lamp
+        that is not modulated). Halved when the outline is cut by the image border.
+        Below 0.3: probably not usable as an LED.
     touches_border : bool
-        The region reaches the image border or the fitted disc extends past it.
+        The region reaches the image border or the fitted outline extends past it.
     radius_px : float
-        Fitted disc radius (px); for an ellipse, ``sqrt(a b)``.
+        Fitted outline radius (px); for an ellipse, ``sqrt(a b)``.
+    rolling_axis : {"rows", "columns"}
+        The readout direction used (given, or found by ``rolling_axis="auto"``).
+    period_std_rows : float
+        Standard error of ``stripe_period_rows`` (lines): from the residuals of the
+        edge-time fit (its covariance, the residual standard deviation at least 0.01
+        line), or from the harmonic fit's covariance inflated for correlated residuals
+        (:mod:`vlp_sim.stripes`). Statistical only: a wrong row time or a lamp off its
+        nominal frequency is not in it. 0.0 when there is no period.
+    is_beacon : bool
+        The light is modulated: stripes seen (a period measured, or a dark stripe or a
+        sharp exposure step inside a disc too short for one). False for a steady lamp,
+        which is reported only as a sharp isolated disc, with a confidence under 0.5
+        and no period.
+    stripe_contrast : float
+        Peak-to-peak of the stripes relative to the luminaire's brightness envelope
+        (about 1 when the dark stripes are dark, 0 for steady light; 0.0 when not
+        measured).
+    mean_bgr : tuple of float
+        Mean (B, G, R) of the lit pixels (inside the outline, above half its level),
+        in image units; three equal values for a grey frame.
+    method : {"disc", "envelope"}
+        Which outline gave the centre: the sharp-disc fit, or the brightness envelope.
     """
 
     center_px: tuple

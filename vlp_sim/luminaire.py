@@ -1,35 +1,42 @@
-"""Luminaires that are not sharp discs: real lamps in camera photos (used by :mod:`vlp_sim.detection`).
+"""Luminaires that are not sharp discs: real lamps in camera photos (used by :mod:`vlp_sim.combine`).
 
 A module of its own because :mod:`vlp_sim.detection` holds the sharp-disc path
 (exact chord-end circle fits for rendered LEDs) and is long already; what real
-photos need on top of it lives here: a search on a reduced image, the readout
-direction found from the stripes, luminaires segmented on their brightness
-envelope, and the glow test.
+photos need on top of it lives here: luminaires segmented on their brightness
+envelope, their outline, their stripes, and the glow test.
 
 Real luminaires are rarely flat discs: bulbs have a saturated core whose
 brightness falls over tens of lines into a soft glow that still carries the
 stripes, diffusers vignette, JPEG and demosaicking add blocks and colour, and
-lamps light the fixture around them. Per window of the frame (in the rolling
-frame, where readout lines are rows and stripes horizontal):
+lamps light the fixture around them. Per window of the frame (:func:`analyse_window`,
+in the rolling frame, where readout lines are rows and stripes horizontal):
 
-1. **Fill the stripes.** A grey closing along the lines' normal (the rolling axis)
-   with a structuring element one stripe period long (from the window's own line
-   profile, :func:`vlp_sim.stripes.measure_stripes`) fills the dark stripes with the
-   level of the bright ones around them: the luminaire's brightness envelope.
-2. **Segment.** The brightest envelope peak not explained yet, the envelope's
-   component above half of that peak (the luminaire's *core*), and its component
-   above 5 % (its *support*, glow included); repeated, for dimmer luminaires, while
-   the next peak reaches 20 % of the first.
-3. **Outline.** On the lines that are fully on (their level within 20 % of the
-   envelope, and the line profile of step 4 within 10 % of its own envelope, which
-   still tells an exposure ramp where the core saturates), the sub-pixel crossings of half the peak are the outline's chord
-   ends; an ellipse (``cv2.fitEllipseDirect``, one pass of outlier rejection) through
-   them gives the centre of the luminaire's image, its size and its shape. Lines in
-   dark stripes are not used, so a stripe phase that hides a cap does not pull the
-   centre. When too few chord ends exist, the core's centroid is used instead.
+1. **Core.** The brightest pixel not explained yet and its connected pixels above
+   half of it (``cv2.floodFill``) form a *core*: one bright stripe across a striped
+   luminaire, or the whole of a steady one.
+2. **Fill the stripes** (:func:`_refill`). On the core's columns, the line profile
+   over the lines the luminaire lights (bright runs continuing the core along the
+   rolling axis, within about its width) gives the luminaire's own period
+   (:func:`vlp_sim.stripes.measure_stripes`); a grey closing along the rolling axis
+   one period long then fills its dark stripes with the level of the bright ones
+   around them, its brightness envelope, and the core is taken again on it. Each
+   luminaire gets its own fill: a neighbour with a shorter period does not set it.
+3. **Support and outline.** The envelope's component above 5 % of the peak is the
+   luminaire's *support* (glow included). On the core's fully lit lines (their
+   level within 20 % of the envelope, and the line profile of step 4 within 10 % of
+   its own envelope, which still tells an exposure ramp where the core saturates),
+   the sub-pixel crossings of half the peak are the outline's chord ends; an
+   ellipse (``cv2.fitEllipseDirect``, one pass of outlier rejection) through them
+   gives the centre of the luminaire's image, its size and its shape. Lines in dark
+   stripes are not used, so a stripe phase that hides a cap does not pull the
+   centre. With too few chord ends the core's centroid is used instead.
 4. **Stripes.** The line profile over the support (each line's mean over the middle
    half of its chord) goes to :func:`vlp_sim.stripes.measure_stripes`: envelope
    normalisation, period, its standard error and the evidence of modulation.
+5. **Next.** The core (and the lines its stripes light, across its width) is
+   blanked, and dimmer luminaires are searched for while the next peak reaches 20 %
+   of the first. Cores too elongated for a luminaire's image (axes beyond 1:4: a
+   streak reflected by a fixture, a lit edge) are returned flagged ``rejected``.
 
 A luminaire is a *beacon* (modulated) when the fitted stripes have a contrast of at
 least 0.4 (in units of the envelope), explain at least half of the profile's
@@ -42,10 +49,9 @@ spans at least 2/3 of a period along the rolling axis).
 brighter one: dimmer than 35 % of it, within three radii, with the same period
 (within 3 %, or three standard errors) and the same stripe phase (within 0.15 of a
 period); or, anywhere in the frame, dimmer than 90 % of it, smaller, with the same
-duty, period (1 %) and phase (0.1 period). Light reflected
-by a fixture is read on the same lines at the same time as the lamp itself, so its
-stripes continue the lamp's exactly; a second LED on the same frequency would have
-to be in phase with the first to be mistaken for its glow.
+duty, period (1 %) and phase (0.1 period). Light reflected by a fixture is read on
+the same lines at the same time as the lamp itself, so its stripes continue the
+lamp's exactly; an LED of another frequency or duty never matches.
 """
 from __future__ import annotations
 

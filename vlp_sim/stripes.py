@@ -14,34 +14,43 @@ leaks into the period; so the profile is first divided by its envelope.
 
 Method (:func:`measure_stripes`):
 
-1. **Envelope.** ``U(r)`` is the linear interpolation between the profile's stripe
-   maxima (values that are the largest within 0.8 of a period around them), held
-   above ``p``; ``q = p / U`` then has its bright stripes at ~1 wherever they are on
-   the luminaire. A first envelope uses a window of a third of the profile (no
-   period known yet); it is redone with the coarse period.
-2. **Coarse period.** Peak of the harmonic-summed periodogram (``|Q(f)|^2 +
-   |Q(2f)|^2 + |Q(3f)|^2``, zero-padded FFT of the weighted, mean-removed ``q``) over
-   the allowed periods: the sum keeps a square wave's harmonics from being taken
-   for its fundamental.
+1. **Envelope.** ``U(r)`` (:func:`upper_envelope`) joins the tops of the bright
+   stripes: the profile is cut into bright and dark runs, each bright run's samples
+   off the exposure ramps (within a factor 1.4 of both neighbours) are knots, and
+   the knots are joined geometrically (linearly in log: fall-offs are close to
+   exponential or Gaussian) across the dark runs, then smoothed over a quarter
+   period. ``q = p / U`` has its bright stripes at ~1 wherever they are on the
+   luminaire, and a steady light at ~1 everywhere.
+2. **Coarse period.** The envelope needs a period: guesses 1.6x apart over the
+   searched range (or around a caller's ``period_guess``) each give an envelope and
+   the periodogram peak of the weighted, mean-removed ``q`` within their own band
+   (zero-padded FFT, parabolic interpolation); the peak holding the largest share of
+   the power wins. The plain peak, not a harmonic sum: a PWM square wave's
+   fundamental is never weaker than its harmonics.
 3. **Fine period.** Weighted least squares of ``q(r) = b0 + b1 t + sum_h a_h cos(h w t)
-   + b_h sin(h w t)`` (``t`` = line minus the profile's middle, ``w = 2 pi / P``, ``H``
-   harmonics, 1-3 as the period allows), non-linear in ``w`` only: Gauss-Newton
-   from the coarse peak. The trend term ``b1`` absorbs what the envelope leaves.
+   + b_h sin(h w t)`` (``t`` = line minus the profile's middle, ``w = 2 pi / P``, up to
+   six harmonics, a quarter of the period's lines at most), by Gauss-Newton in all
+   parameters from the coarse peak (the envelope redone at it). The trend term
+   ``b1`` absorbs what the envelope leaves.
 4. **Uncertainty.** ``period_std`` is the standard error of ``P`` from the fit's
    covariance, ``s^2 (J^T W J)^-1`` with ``s^2`` the weighted residual variance, times
    ``sqrt((1 + rho) / (1 - rho))`` where ``rho`` (>= 0) is the lag-1 autocorrelation of
    the residuals: neighbouring lines share optical blur, demosaicking and JPEG
    blocks, so the residuals are not independent and the plain formula would be
    optimistic. It is a statistical error: a systematic one (a camera's wrong row
-   time, a lamp running off its nominal frequency) is not in it.
+   time, a lamp running off its nominal frequency) is not in it. On simulated
+   profiles (tests/test_real_photos.py) the rms of ``(P - P_true) / period_std`` is
+   0.4-1.7: honest to a factor of two, optimistic only under steep fall-offs.
 5. **Evidence** that the light is modulated: ``contrast`` (peak-to-peak of the fitted
    periodic part over one cycle, in units of the envelope: ~1 for a PWM LED whose
    dark stripes are dark, ~0 for a steady lamp), ``r2`` (fraction of the variance of
    ``q`` about its trend that the periodic part explains) and ``cycles`` (periods
    spanned by the profile).
 
-Weights: line ``r`` counts with ``sqrt(n(r) U(r))`` (shot noise: the standard
-deviation of ``q`` goes as ``1 / sqrt(n U)`` for ``n`` pixels at level ``U``).
+Weights: line ``r`` counts with ``sqrt(n(r) U(r) / (U(r) + 0.1 U_max))``: shot noise
+(the standard deviation of ``q`` goes as ``1 / sqrt(n U)`` for ``n`` pixels at level
+``U``) for dim lines, flattened above a tenth of the peak, where a drive's timing
+jitter and JPEG, not photons, limit a line's worth.
 """
 from __future__ import annotations
 
