@@ -97,12 +97,12 @@ def test_every_striped_led_once(name):
         d = [math.hypot(o.center_px[0] - x, o.center_px[1] - y) for o in beacons]
         k = int(np.argmin(d))
         o = beacons[k]
-        # Truth centres are good to ~10 px; measured offsets 0.2-3.2 px.
+        # Truth centres are good to ~10 px; measured offsets 0.15-3.2 px.
         assert d[k] <= max(15.0, o.radius_px), (led, o.center_px)
         assert k not in used
         used.add(k)
         f = 1.0 / (o.stripe_period_rows * row_time)
-        # Measured: within 1.8 % of nominal (the chandelier's 3 and 5 kHz lamps run
+        # Measured: within 1.75 % of nominal (the chandelier's 3 and 5 kHz lamps run
         # ~1 % high); the requirement is 3 %.
         assert f == pytest.approx(led["frequency_hz"], rel=0.03), (led, f)
         assert o.period_std_rows > 0 and o.period_std_rows < 0.05 * o.stripe_period_rows
@@ -143,7 +143,7 @@ def test_frequencies_median():
                     key=lambda o: math.hypot(o.center_px[0] - x, o.center_px[1] - y))
             errs.append(abs(1.0 / (o.stripe_period_rows * truth["row_time_s"]) / led["frequency_hz"] - 1.0))
     assert len(errs) == 25
-    # Measured: median 0.5 %, max 1.8 %; the requirements are 2 % and 3 %.
+    # Measured: median 0.47 %, max 1.75 %; the requirements are 2 % and 3 %.
     assert np.median(errs) <= 0.02 and max(errs) <= 0.03
 
 
@@ -237,9 +237,9 @@ def test_peaked_saturated_jpeg_colour_both_axes(kind, glow, axis):
     assert len(obs) == 3 and all(o.is_beacon for o in obs), obs
     assert all(o.rolling_axis == axis for o in obs)
     for led, (o, d) in zip(leds, _match(obs, leds)):
-        # Measured: peaked 0.02-0.5 px, discs 0.01-0.07 px.
+        # Measured: peaked 0.02-0.42 px, discs 0.01-0.1 px.
         assert d <= (1.5 if kind == "peaked" else 0.3), (led, o)
-        # Measured: within 0.3 %.
+        # Measured: within 0.6 %.
         assert o.stripe_period_rows == pytest.approx(led["period"], rel=0.01)
         # A 44 px disc spans under two 24-line periods: its standard error is ~1 %.
         assert 0 < o.period_std_rows < 0.03 * o.stripe_period_rows
@@ -255,7 +255,7 @@ def test_brightness_falloff_does_not_bias_the_period(tilt):
     led = dict(u=200.2, v=200.7, radius=60.0, period=15.3, duty=0.5, phase=4.0, level=150.0, tilt=tilt)
     obs = detect_leds(camera_frame((400, 400), [led], colour=False, seed=5))
     (o,) = obs
-    # Measured: 2e-4 at every tilt.
+    # Measured: at most 1.6e-4, the centre within 0.03 px.
     assert o.stripe_period_rows == pytest.approx(15.3, rel=1e-3)
     assert math.hypot(o.center_px[0] - 200.2, o.center_px[1] - 200.7) < 0.3
 
@@ -280,7 +280,7 @@ def test_stripe_fit_is_envelope_normalised(envelope):
         assert f is not None and f.contrast > 0.8 and f.r2 > (0.7 if "saturation" in envelope else 0.8)
         err.append(f.period / P - 1)
         z.append((f.period - P) / f.period_std)
-    # Measured: median |error| 3-7e-4, max 3e-3; rms of the z-scores 0.4-1.7.
+    # Measured: median |error| 2e-4 to 1.5e-3, max 2.7e-3; rms of the z-scores 0.7-1.4.
     assert np.median(np.abs(err)) < 2e-3 and np.max(np.abs(err)) < 1e-2
     assert 0.2 < np.sqrt(np.mean(np.square(z))) < 3.0
 
@@ -339,7 +339,7 @@ def test_15px_led_in_a_large_frame():
     obs = detect_leds(img)
     assert len(obs) == 3
     for led, (o, d) in zip(leds, _match(obs, leds)):
-        # Measured: discs 0.01-0.05 px, the peaked one 0.2 px.
+        # Measured: discs 0.03-0.04 px, the peaked one 0.07 px; periods within 1.5 %.
         assert d < (0.6 if led.get("kind") == "peaked" else 0.3), (led, o)
         assert o.stripe_period_rows == pytest.approx(led["period"], rel=0.02)
 
@@ -353,7 +353,7 @@ def test_2000px_led(period, kind):
     obs = detect_leds(img)
     assert len(obs) == 1
     (o,) = obs
-    # Measured: 0.01 px (disc), 0.1 px (peaked).
+    # Measured: 0.003 px (discs), 0.27 px (peaked); periods within 1e-6.
     assert math.hypot(o.center_px[0] - 1100.4, o.center_px[1] - 1099.6) < 1.0
     assert o.stripe_period_rows == pytest.approx(period, rel=2e-3)
     if kind == "flat":
@@ -433,3 +433,25 @@ def test_read_image_orientation_restores_the_readout_axis(tmp_path):
     assert shown.shape == img.shape
     (o,) = detect_leds(shown)
     assert o.rolling_axis == "rows" and math.hypot(o.center_px[0] - 150.2, o.center_px[1] - 100.4) < 0.5
+
+
+def test_auto_axis_on_hostile_input():
+    """The default (auto) axis on noise, stripes, saturation and odd shapes: finite results."""
+    rng = np.random.default_rng(9)
+    for i in range(60):
+        shape = (int(rng.integers(1, 120)), int(rng.integers(1, 120)))
+        kind = i % 4
+        if kind == 0:
+            img = rng.integers(0, 256, shape).astype(np.uint8)
+        elif kind == 1:
+            img = ((np.arange(shape[0]) // max(1, int(rng.integers(2, 9)))) % 2)[:, None] * np.full(shape, 255.0)
+            img = img.astype(np.uint8)
+        elif kind == 2:
+            img = np.full(shape + (3,), 255, np.uint8)
+        else:
+            img = rng.uniform(0, 1, shape).astype(np.float32)
+        for o in detect_leds(img):
+            vals = [*o.center_px, o.area_px, o.duty_ratio, o.stripe_period_rows, o.period_std_rows, o.confidence,
+                    o.radius_px, o.stripe_contrast, *o.mean_bgr]
+            assert all(math.isfinite(v) for v in vals), o
+            assert o.rolling_axis in ("rows", "columns") and 0.0 <= o.confidence <= 1.0

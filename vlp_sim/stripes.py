@@ -39,8 +39,8 @@ Method (:func:`measure_stripes`):
    blocks, so the residuals are not independent and the plain formula would be
    optimistic. It is a statistical error: a systematic one (a camera's wrong row
    time, a lamp running off its nominal frequency) is not in it. On simulated
-   profiles (tests/test_real_photos.py) the rms of ``(P - P_true) / period_std`` is
-   0.4-1.7: honest to a factor of two, optimistic only under steep fall-offs.
+   profiles (tests/test_real_photos.py: flat, Gaussian, ramped and saturated
+   envelopes) the rms of ``(P - P_true) / period_std`` is 0.7-1.4.
 5. **Evidence** that the light is modulated: ``contrast`` (peak-to-peak of the fitted
    periodic part over one cycle, in units of the envelope: ~1 for a PWM LED whose
    dark stripes are dark, ~0 for a steady lamp), ``r2`` (fraction of the variance of
