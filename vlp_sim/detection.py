@@ -595,7 +595,7 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
     period_se : float
         Standard error of the period (lines) from the residuals of the edge-time fit
         (``s^2 (X^T X)^-1`` with ``s`` the residual standard deviation, at least 0.01
-        line); inf when the fit has no residual degrees of freedom.
+        line, or 0.1 line when three edges leave no residual); inf when not fitted.
     rise : float
         Line (in ``rows`` units) of a fitted rising edge; nan when not measured.
     """
@@ -630,10 +630,13 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
     if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(float(res @ res) / ne) > max(0.75, 0.1 * P):
         return math.nan, math.nan, ne, math.inf, math.nan
     se = math.inf
-    if ne > 3:
-        col = _solve3(float(ne), sk, nf, skk, skf, nf, 0.0, 1.0, 0.0)   # column of (X^T X)^-1
-        if col is not None and col[1] > 0:
-            se = max(math.sqrt(float(res @ res) / (ne - 3)), 0.01) * math.sqrt(col[1])
+    col = _solve3(float(ne), sk, nf, skk, skf, nf, 0.0, 1.0, 0.0)   # column of (X^T X)^-1
+    if col is not None and col[1] > 0:
+        # Edge-time noise from the residuals; with three edges (no residual degrees
+        # of freedom) a prior of 0.1 line, the scatter of half-level crossings of a
+        # sharp, exposure-blurred edge interpolated between lines.
+        s_edge = max(math.sqrt(float(res @ res) / (ne - 3)), 0.01) if ne > 3 else 0.1
+        se = s_edge * math.sqrt(col[1])
     return P, Wd, ne, se, float(a0)
 
 
