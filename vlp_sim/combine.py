@@ -241,7 +241,32 @@ def _from_luminaire(lum, r0, c0, shape_rf):
 
 
 def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_max):
-    """Detections of one window (module docstring): dicts in rolling-frame pixels."""
+    """Detections of one window (module docstring).
+
+    Parameters
+    ----------
+    frame : vlp_sim.candidates.Frame
+        The frame.
+    box : (r0, r1, c0, c1)
+        The window in the rolling frame (px; lines are rows there).
+    roll_rows : bool
+        Whether the rolling frame is the image itself (else its transpose).
+    shape_rf : (int, int)
+        Shape of the rolling frame.
+    sigma, floor, thr : float
+        Frame noise, least LED level above the background and search threshold
+        (image units): windows whose pixels all stay at or below ``thr`` are skipped.
+    d_min, d_max : float
+        Diameter range (px).
+    p_max : float
+        Longest stripe period searched (lines).
+
+    Returns
+    -------
+    list of dict
+        Detection records in rolling-frame pixels (``c`` across the lines, ``r_``
+        along), before de-duplication, :func:`keep` and the glow test.
+    """
     from .detection import _analyse_window
 
     r0, r1, c0, c1 = box
