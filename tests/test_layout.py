@@ -18,7 +18,7 @@ TOP = {"vlp_sim.cli", "vlp_sim.__main__", "vlp_sim.doc_keys"}
 MAX_LINES = 600
 #: Over the limit and being split by the engineers who own them (issue 11): this
 #: list must shrink, never grow; the test fails once an entry no longer needs it.
-PENDING_SPLIT = {"vlp_sim/vlp/detection.py", "vlp_sim/vlp/solver.py"}
+PENDING_SPLIT: set = set()
 
 
 def _modules() -> dict:

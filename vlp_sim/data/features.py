@@ -144,11 +144,19 @@ def _file_sha(path: Path) -> str:
     return sha256_file(path, MAX_JSON_BYTES, "source file")[0]
 
 
+#: The modules whose code decides a detection's features (vlp_sim.vlp.<name>).
+_DETECTOR_MODULES = ("detection", "candidates", "disc", "combine", "envelope", "stripes", "features")
+
+
 def _detector_digest() -> str:
     # A change to the detector changes the features: the cache must not outlive it.
-    from ..vlp import detection
+    import hashlib
+    import importlib
 
-    return _file_sha(Path(detection.__file__))
+    h = hashlib.sha256()
+    for name in _DETECTOR_MODULES:
+        h.update(_file_sha(Path(importlib.import_module(f"vlp_sim.vlp.{name}").__file__)).encode())
+    return h.hexdigest()
 
 
 def _read_csv(path: Path) -> list[dict]:

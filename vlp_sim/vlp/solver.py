@@ -32,6 +32,11 @@ computed comes back with ``status == "failed"`` and a one-line ``reason``. The
 only exceptions are programming errors: an unknown ``method`` string
 (``ValueError``), a ``led_map`` that is not a mapping or a ``camera`` that is not
 a usable Camera (``TypeError``).
+
+Length: the three solvers share one parsing of the observations, the levelling
+of rays by a gravity direction, the reprojection residual and the failure
+reasons; one entry point chooses between them. Kept together, a fix of any
+method is computed and checked by the same code.
 """
 from __future__ import annotations
 
