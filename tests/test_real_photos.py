@@ -162,7 +162,10 @@ def camera_frame(shape, leds, *, axis="rows", exposure=2.85, bg=2.0, seed=0, jpe
     ``leds``: dicts with ``u``, ``v`` (px); ``radius`` (px: the disc's, or a peaked
     luminaire's half-maximum radius); ``period`` (lines), ``duty``, ``phase``
     (lines); ``level`` (DN: a disc's plateau; a peaked luminaire peaks at twice it,
-    so it saturates); ``kind`` ("flat" or "peaked"); ``modulated`` (default True);
+    so it saturates); ``kind`` ("flat", "peaked", or "streak": a reflection on a
+    fixture, ``length`` px along the rolling axis turned by ``angle`` degrees, ends
+    ramped over 4 px, Gaussian across with ``width`` px at half maximum; ``radius``
+    unused); ``modulated`` (default True);
     ``glow`` (fraction of the level in a Gaussian 2.5 radii wide, default 0);
     ``tilt`` (linear fall-off along the rolling axis, fraction per radius, default 0).
     The optical image (blur) is formed per luminaire, then the rolling shutter
@@ -174,10 +177,16 @@ def camera_frame(shape, leds, *, axis="rows", exposure=2.85, bg=2.0, seed=0, jpe
     img = np.full(shape, float(bg), np.float32)
     n_lines = H if axis == "rows" else W
     for led in leds:
-        u, v, r = led["u"], led["v"], led["radius"]
+        u, v, r = led["u"], led["v"], led.get("radius", 1.0)
         rho = np.sqrt((xx - u) ** 2 + (yy - v) ** 2)
         lv = led.get("level", 180.0)
-        if led.get("kind", "flat") == "peaked":
+        if led.get("kind") == "streak":
+            th = math.radians(led.get("angle", 0.0))
+            du, dv = (xx - u, yy - v) if axis == "columns" else (yy - v, xx - u)
+            along, across = du * math.cos(th) + dv * math.sin(th), -du * math.sin(th) + dv * math.cos(th)
+            E = (lv * np.exp(-0.5 * (across / (led["width"] / 2.355)) ** 2)
+                 * np.clip((0.5 * led["length"] - np.abs(along)) / 4.0, 0.0, 1.0))
+        elif led.get("kind", "flat") == "peaked":
             sig = r / math.sqrt(2 * math.log(2))
             E = 2.0 * lv * np.exp(-0.5 * (rho / sig) ** 2)
         else:
@@ -375,6 +384,68 @@ def test_reflection_repeating_the_stripes_is_not_an_led():
     assert len(obs) == 2
     o, d = _match(obs, [other])[0]
     assert d < 0.3 and o.stripe_period_rows == pytest.approx(19, rel=0.01)
+
+
+@pytest.mark.parametrize("axis", ["rows", "columns"])
+@pytest.mark.parametrize("length,width,period", [(60, 15, 9.4), (90, 15, 9.4), (120, 20, 23.8), (200, 30, 30.0)])
+@pytest.mark.parametrize("angle", [0.0, 20.0])
+def test_striped_streak_along_the_rolling_axis_is_not_an_led(axis, length, width, period, angle):
+    """A reflection on a fixture: a thin streak along the rolling axis carrying a lamp's stripes
+    (the chandelier photo's, 60 x 15 px at 5 kHz). A disc or outline fitted on a piece of it
+    sees its light go on beyond the outline with the same stripes: not a luminaire.
+    (Before the rule: 7 of these 16 frames reported a piece.) A streak shorter than
+    four widths is as elongated as a disc seen 70 degrees off axis and may be taken for one."""
+    st = dict(kind="streak", u=150.3, v=160.7, length=length, width=width, angle=angle, period=period, duty=0.5,
+              phase=2.0, level=110.0)
+    if axis == "columns":
+        st, shape = dict(st, u=st["v"], v=st["u"]), (400, 300)
+    else:
+        shape = (300, 400)
+    img = camera_frame(shape, [st], axis=axis, seed=3)
+    assert detect_leds(img, axis) == []
+    assert detect_leds(img) == []
+
+
+@pytest.mark.parametrize("axis", ["rows", "columns"])
+@pytest.mark.parametrize("kind", ["flat", "peaked"])
+@pytest.mark.parametrize("gap", [3.0, 40.0])
+def test_lamps_beside_striped_streaks(axis, kind, gap):
+    """A lamp whose reflection streak (in phase, 15 px wide, as bright as the lamp) ends ``gap`` px
+    from its rim along the rolling axis, and a lamp of another frequency with a streak of the
+    first's stripes beyond it: both lamps, once, and no streak. The lamps' own light ends at
+    their outlines; the streaks, thinner than half a lamp, do not make the lamps pieces of them.
+    (Before the rule: 4 of 36 such frames, gaps 3-40 px, streaks at 0.5-1 of the level,
+    reported a piece of a streak.)"""
+    lamp = dict(u=200.3, v=150.7, radius=30.0, period=9.4, duty=0.5, phase=2.0, level=150.0, kind=kind)
+    other = dict(u=420.2, v=160.4, radius=20.0, period=14.0, duty=0.4, phase=5.0, level=150.0, kind=kind)
+    streaks = [dict(kind="streak", u=200.3 - 30 - gap - 40, v=152.0, length=80, width=15, period=9.4, duty=0.5,
+                    phase=2.0, level=150.0),
+               dict(kind="streak", u=420.2 + 20 + gap + 45, v=160.0, length=90, width=14, period=9.4, duty=0.5,
+                    phase=2.0, level=120.0)]
+    leds, shape = [lamp, other] + streaks, (300, 620)
+    if axis == "columns":
+        leds, shape = [dict(led, u=led["v"], v=led["u"]) for led in leds], (620, 300)
+    obs = detect_leds(camera_frame(shape, leds, axis=axis, seed=4))
+    assert len(obs) == 2, obs
+    for led, (o, d) in zip(leds, _match(obs, leds[:2])):
+        # Measured: discs 0.002-0.04 px, peaked 0.06-0.24 px; periods within 0.21 %.
+        assert d < (0.5 if kind == "peaked" else 0.1)
+        assert o.stripe_period_rows == pytest.approx(led["period"], rel=0.005)
+
+
+def test_leds_in_phase_in_a_row_along_the_rolling_axis():
+    """Three LEDs of one code 1-8 px apart along the rolling axis, 15-55 px across: the light
+    beyond each one's outline is its neighbour's, inside the neighbour's own outline, so none
+    is taken for a piece of a streak."""
+    for gap in (1.0, 4.0, 8.0):
+        for rad, period in ((27.5, 25.0), (7.5, 4.3), (15.0, 9.4)):
+            leds = [dict(u=100.2 + 0.7 * i, v=40.3 + i * (2 * rad + gap), radius=rad, period=period, duty=0.5,
+                         phase=3.0, level=170.0) for i in range(3)]
+            img = camera_frame((int(80 + 3 * (2 * rad + gap)), 200), leds, colour=False, seed=8, blur=0.5)
+            obs = detect_leds(img, "rows")
+            assert len(obs) == 3, (gap, rad, obs)
+            # Measured: 0.005-0.08 px.
+            assert all(d < 0.2 for _, d in _match(obs, leds)), (gap, rad)
 
 
 def test_photo_without_leds_and_blown_out_photo():

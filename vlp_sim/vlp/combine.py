@@ -22,7 +22,10 @@ Per window (rolling frame, readout lines as rows):
 Reported (:func:`keep`): beacons with a fitted outline (an envelope-only luminaire
 needs confidence 0.3: clear stripes); steady lights only as sharp, isolated discs
 (a lamp; not the corner of a lit window, which a disc fit can also match), flagged
-as no beacon with a confidence under 0.5 and no period.
+as no beacon with a confidence under 0.5 and no period. Over the whole frame,
+:func:`drop_streak_fragments` then drops the pieces of striped streaks: a luminaire's
+light ends at its outline, a streak's goes on along the rolling axis with the same
+stripes.
 """
 from __future__ import annotations
 
@@ -36,13 +39,20 @@ from .candidates import split_large
 from .disc import analyse_window, merge_boxes
 from .stripes import measure_stripes
 
-__all__ = ["windows", "window", "keep", "mean_bgr", "NON_BEACON_MAX", "ENVELOPE_MIN_CONF"]
+__all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "NON_BEACON_MAX", "ENVELOPE_MIN_CONF"]
 
 NON_BEACON_MAX = 0.45    # confidence cap of a steady (unmodulated) light
 ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
 BIG_WINDOW = 384         # px: candidate regions larger than this either way ...
 BIG_AREA = 1_000_000     # ... and than this (px^2) are reduced to their compact cores
 _PEEL_FRACTION = 0.2     # light left outside the discs, as a fraction of their level, that needs a look
+#: Light beyond a detection's outline along the rolling axis, on its own columns and
+#: in its own bright stripes, from this fraction of its level (and brighter than its
+#: dark stripes there by STREAK_CONTRAST) makes it a piece of a streak
+#: (:func:`drop_streak_fragments`). Measured on the development photos: real
+#: luminaires 0.0-0.29 (glow of saturated bulbs), the reflected streak 1.1.
+STREAK_LEVEL = 0.5
+STREAK_CONTRAST = 0.3
 
 
 def _merge_bands(boxes, max_gap):
@@ -327,6 +337,7 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
             out.append(_from_luminaire(lum, r0, c0, shape_rf))
     out.extend(m for i, m in enumerate(discs) if i not in used)
     for m in out:
+        m.setdefault("bg", bg)
         if m.get("method") == "disc" and not m["beacon"] and m["quality"] >= 0.5:
             m["isolated"] = _isolated(frame, roll_rows, bg, m)
     return out
@@ -402,3 +413,80 @@ def mean_bgr(frame, bbox, center, m):
     if px.ndim == 3:
         return (float(mean[0]), float(mean[1]), float(mean[2]))
     return (float(mean[0]),) * 3
+
+
+
+def _continued(frame, roll_rows, m, others):
+    """Whether the light on a detection's own columns continues beyond its outline along the
+    rolling axis with its own stripes (:func:`drop_streak_fragments`).
+
+    On the columns of its outline (across the lines), the lines within 1.25 periods
+    (+2) beyond each end of the outline (+1 line), less the pixels inside the outlines
+    of ``others`` (+2 px), each give the mean of their brightest half of pixels: light
+    as wide as half the outline, wherever it lies across it (a streak tilted against
+    the rolling axis leaves the outline's middle columns; a thinner one touching a
+    lamp does not count). The
+    detection's stripes, extrapolated (period, phase, duty), split those lines: ones
+    in the middle 60 % of a predicted bright stripe and of a dark one. The light
+    continues on a side when the bright ones' median reaches :data:`STREAK_LEVEL` of
+    the detection's level and exceeds the dark ones' by :data:`STREAK_CONTRAST`.
+    """
+    P = m["period"]
+    if not (m["beacon"] and P > 0 and math.isfinite(m.get("phase_line", math.nan))):
+        return False
+    Hr, Wr = (frame.H, frame.W) if roll_rows else (frame.W, frame.H)
+    c, r, ec, er = m["c"], m["r_"], m["ext_c"], m["ext_r"]
+    ca, cb = max(int(math.ceil(c - ec)), 0), min(int(math.floor(c + ec)) + 1, Wr)
+    if cb - ca < 2:
+        return False
+    k_top = max((cb - ca) // 2, 2)
+    L = int(math.ceil(1.25 * P)) + 2
+    D = min(max(m["duty"], 0.05), 0.95)
+    level = max(m["level"], 1e-12)
+    cc = np.arange(ca, cb)
+    for side in (-1, 1):
+        edge = r + side * (er + 1.0)
+        lo, hi = (math.floor(edge) - L, math.floor(edge)) if side < 0 else (math.ceil(edge), math.ceil(edge) + L)
+        lo, hi = max(lo, 0), min(hi, Hr)
+        if hi - lo < 2:
+            continue
+        blk = frame.crop_grey(lo, hi, ca, cb) if roll_rows else frame.crop_grey(ca, cb, lo, hi).T
+        lines = np.arange(lo, hi)
+        free = np.ones(blk.shape, bool)
+        for k in others:
+            if k is not m:
+                d2 = (((cc[None, :] - k["c"]) / (k["ext_c"] + 2.0)) ** 2
+                      + ((lines[:, None] - k["r_"]) / (k["ext_r"] + 2.0)) ** 2)
+                free &= d2 > 1.0
+        good = free.sum(axis=1) >= min(2 * k_top, cb - ca)
+        top = -np.sort(np.where(free, -blk, np.inf), axis=1)[:, :k_top]
+        prof = (np.where(good, top.mean(axis=1), 0.0) - m["bg"]) / level
+        fr = ((lines - m["phase_line"]) / P) % 1.0
+        bright = prof[good & (fr >= 0.2 * D) & (fr <= 0.8 * D)]
+        dark = prof[good & (fr >= D + 0.2 * (1 - D)) & (fr <= D + 0.8 * (1 - D))]
+        if bright.size and dark.size:
+            b, d = float(np.median(bright)), float(np.median(dark))
+            if b >= STREAK_LEVEL and b - d >= STREAK_CONTRAST:
+                return True
+    return False
+
+
+def drop_streak_fragments(frame, roll_rows, found):
+    """Drop detections that are pieces of a longer striped streak (a reflection on a fixture).
+
+    A luminaire's image ends at its outline: beyond it along the rolling axis, on its
+    own columns, there is at most its glow, which lies under half its level outside the
+    half-level outline. A fitted disc (or outline) whose light continues there at
+    :data:`STREAK_LEVEL` or more of its level with its own stripes (bright where they
+    put bright lines, dark where dark, :func:`_continued`) is a piece of something
+    longer: a streak reflected by a fixture, read on the same lines as the lamp.
+    Light inside another reported detection's outline does not count (two LEDs close
+    together along the rolling axis, in phase); the test is repeated until nothing
+    more is dropped, so that pieces of one streak do not vouch for each other.
+    """
+    keep = list(found)
+    while True:
+        nxt = [m for m in keep if not _continued(frame, roll_rows, m, keep)]
+        if len(nxt) == len(keep):
+            return keep
+        keep = nxt

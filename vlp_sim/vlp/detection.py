@@ -37,6 +37,9 @@ frame, a render or a camera photo, into one :class:`LedObservation` per luminair
    results stand where they explain the light; otherwise each luminaire takes the
    disc fitted inside it when there is a good one, its own outline when not. The
    period is the better determined of the disc's edge fit and the profile fit.
+   A detection whose light goes on beyond its outline along the rolling axis, on its
+   own columns, with its own stripes, is a piece of a streak (a reflection on a
+   fixture) and is dropped (:func:`vlp_sim.vlp.combine.drop_streak_fragments`).
    Glow and reflections that repeat a brighter beacon's stripes are dropped
    (:func:`vlp_sim.vlp.envelope.suppress_glow`); steady lights are reported only as
    sharp, isolated discs, flagged.
@@ -324,6 +327,7 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
         m.setdefault("period_std", 0.0)
         m.setdefault("phase_line", math.nan)
         m["period"] = m["period"] if m["beacon"] else 0.0
+    found = combine.drop_streak_fragments(frame, roll_rows, found)
     found = envelope.suppress_glow(found)
     obs = []
     Hr, Wr = shape_rf
