@@ -450,7 +450,10 @@ def _continued(frame, roll_rows, m, others):
         lo, hi = max(lo, 0), min(hi, Hr)
         if hi - lo < 2:
             continue
-        blk = frame.crop_grey(lo, hi, ca, cb) if roll_rows else frame.crop_grey(ca, cb, lo, hi).T
+        raw = frame.crop_grey(lo, hi, ca, cb, native=True) if roll_rows else frame.crop_grey(ca, cb, lo, hi, native=True)
+        if float(cv2.minMaxLoc(raw)[1]) - m["bg"] < STREAK_LEVEL * level:
+            continue    # nothing that bright beyond the outline (renders, most lamps)
+        blk = raw.astype(np.float32) if roll_rows else raw.T.astype(np.float32)
         lines = np.arange(lo, hi)
         free = np.ones(blk.shape, bool)
         for k in others:
