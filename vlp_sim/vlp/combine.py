@@ -279,12 +279,22 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     """
 
     r0, r1, c0, c1 = box
-    roi = frame.crop_grey(r0, r1, c0, c1) if roll_rows else np.ascontiguousarray(frame.crop_grey(c0, c1, r0, r1).T)
-    if roi.shape[0] < 2 or roi.shape[1] < 3 or not float(roi.max()) > thr:
+    native = frame.crop_grey(r0, r1, c0, c1, native=True) if roll_rows else frame.crop_grey(c0, c1, r0, r1, native=True).T
+    if native.shape[0] < 2 or native.shape[1] < 3:
         return []
+    peak = float(cv2.minMaxLoc(native)[1]) if native.flags.c_contiguous or roll_rows else float(native.max())
+    if not peak > thr:
+        return []
+    roi = np.ascontiguousarray(native, dtype=np.float32)
     ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
     bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
-    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg)
+    # Line sums are differences of the window's integral: exact in 32-bit integers for
+    # 8-bit windows (the cheapest), in float64 otherwise.
+    if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
+        S = cv2.integral(np.ascontiguousarray(native), sdepth=cv2.CV_32S)
+    else:
+        S = cv2.integral(roi, sdepth=cv2.CV_64F)
+    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak)
     for m in discs:
         disc_stripes(m, p_max)
     if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and _unexplained(

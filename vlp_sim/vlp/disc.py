@@ -186,19 +186,31 @@ def _line_runs(binary):
     if pts is None:
         return None
     pts = pts.reshape(-1, 2)
-    _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
     xs, ys = pts[:, 0], pts[:, 1]
-    key = lab.ravel().take(ys * W + xs).astype(np.int64) * H + ys
-    if not bool(np.all(key[1:] >= key[:-1])):
-        # Components sharing lines: sort by (label, line), keeping findNonZero's
-        # row-major order within each (one LED per line needs no sort).
-        order = np.argsort(key, kind="stable")
-        key, xs = key[order], xs[order]
-    brk = np.flatnonzero(key[1:] != key[:-1]) + 1
-    first = np.concatenate(([0], brk))
-    last = np.concatenate((brk, [key.size])) - 1
-    kf = key[first]
-    return kf % H, kf // H, xs[first].astype(np.intp), xs[last].astype(np.intp), last - first + 1
+    # Pixel runs (consecutive pixels of a line), then their components: a line holds
+    # one run per component, except where noise breaks a band's edge (exposure ramps).
+    brk = np.flatnonzero((xs[1:] - xs[:-1] != 1) | (ys[1:] != ys[:-1])) + 1
+    starts = np.concatenate(([0], brk))
+    ends = np.concatenate((brk, [xs.size])) - 1
+    ry, rx0, rx1 = ys[starts], xs[starts], xs[ends]
+    rn = ends - starts + 1
+    _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    key = lab.ravel().take(ry * W + rx0).astype(np.int64) * H + ry
+    d = key[1:] - key[:-1]
+    if d.size and not (d > 0).all():
+        if (d < 0).any():
+            # Components sharing lines: sort by (label, line), keeping the raster
+            # order within each (one LED per line needs no sort).
+            order = np.argsort(key, kind="stable")
+            key, rx0, rx1, rn = key[order], rx0[order], rx1[order], rn[order]
+            d = key[1:] - key[:-1]
+        # Several runs of one component on a line: first to last pixel, all pixels.
+        g = np.concatenate(([0], np.flatnonzero(d) + 1))
+        key = key[g]
+        rx0 = np.minimum.reduceat(rx0, g)
+        rx1 = np.maximum.reduceat(rx1, g)
+        rn = np.add.reduceat(rn, g)
+    return key % H, key // H, rx0.astype(np.intp), rx1.astype(np.intp), rn
 
 
 def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
@@ -228,81 +240,109 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
     """
     H, W = roi.shape
     rows, labs, jl, jr, cnt = runs
-    lb = np.concatenate(([0], np.flatnonzero(labs[1:] != labs[:-1]) + 1))
+    n = rows.size
+    chg = np.empty(n, bool)
+    chg[0] = True
+    np.not_equal(labs[1:], labs[:-1], out=chg[1:])
+    lb = np.flatnonzero(chg)
+    le = np.empty_like(lb)
+    le[:-1] = lb[1:] - 1
+    le[-1] = n - 1
     # Drop specks (noise, hot pixels): fewer than 3 pixels or 2 columns. A band of a
     # disc (one bright stripe across it, or the whole disc) also fills at least 40 %
     # of its box and is no larger than the largest disc: texture and lit surfaces are
-    # left to the envelope path.
-    area = np.add.reduceat(cnt, lb)
-    lo, hi = np.minimum.reduceat(jl, lb), np.maximum.reduceat(jr, lb)
-    top_, bot_ = rows[lb], rows[np.concatenate((lb[1:], [rows.size])) - 1]
-    bw, bh = hi - lo + 1, bot_ - top_ + 1
-    good = (area >= 3) & (hi > lo) & (area >= 0.4 * bw * bh) & (bw <= d_max + 4) & (bh <= d_max + 4)
-    if not good.all():
-        keep = np.repeat(good, np.diff(np.concatenate((lb, [rows.size]))))
-        rows, labs, jl, jr = rows[keep], labs[keep], jl[keep], jr[keep]
-        if rows.size == 0:
+    # left to the envelope path. (Few bands: plain Python.)
+    lo_l = np.minimum.reduceat(jl, lb).tolist()
+    hi_l = np.maximum.reduceat(jr, lb).tolist()
+    top_l, bot_l = rows[lb].tolist(), rows[le].tolist()
+    good = [a >= 3 and h > lo and a >= 0.4 * (h - lo + 1) * (b - t + 1) and h - lo + 1 <= d_max + 4
+            and b - t + 1 <= d_max + 4
+            for a, lo, h, t, b in zip(np.add.reduceat(cnt, lb).tolist(), lo_l, hi_l, top_l, bot_l)]
+    if not all(good):
+        keep = np.repeat(np.array(good), le - lb + 1)
+        rows, jl, jr = rows[keep], jl[keep], jr[keep]
+        n = rows.size
+        if n == 0:
             return None
-        lb = np.concatenate(([0], np.flatnonzero(labs[1:] != labs[:-1]) + 1))
-        lo, hi = lo[good], hi[good]
-    nr = rows.size
+        lens = (le - lb + 1)[np.array(good)]
+        le = np.cumsum(lens) - 1
+        lb = le - lens + 1
+        sel = [i for i, g in enumerate(good) if g]
+        lo_l, hi_l = [lo_l[i] for i in sel], [hi_l[i] for i in sel]
+        top_l, bot_l = [top_l[i] for i in sel], [bot_l[i] for i in sel]
     n_int = jr - jl - 1
     # Line level: mean of the chord interior (the end pixels are only partly covered).
     a_, e_ = np.minimum(jl + 1, W), np.maximum(jr, 1)
-    Sf, i0, i1 = S.ravel(), rows * (W + 1), (rows + 1) * (W + 1)
+    Sf, i0 = S.ravel(), rows * (W + 1)
+    i1 = i0 + (W + 1)
     lev = (Sf.take(i1 + e_) - Sf.take(i1 + a_) - Sf.take(i0 + e_) + Sf.take(i0 + a_)) / np.maximum(n_int, 1)
-    amp = np.where(n_int >= 1, lev - bg, 0.0)
-    # Both ends of every line at once (interleaved left, right), walking outwards to
-    # the first pixel under the line's own half level: short or blurred lines sit
-    # below the band threshold, so it can lie a few pixels out.
-    cols = np.empty((nr, 2, _STEPS.size), np.intp)
-    cols[:, 0] = jl[:, None] - _STEPS
-    cols[:, 1] = jr[:, None] + _STEPS
-    cols = cols.reshape(2 * nr, -1)
-    r2 = np.repeat(rows, 2)
-    a2 = np.repeat(amp, 2)
+    # Interleaved per line: left end, right end.
+    a2 = np.empty(2 * n)
+    a2[0::2] = lev
+    a2[0::2] -= bg
+    a2[0::2] *= n_int >= 1
+    a2[1::2] = a2[0::2]
+    # Both ends of every line at once, walking outwards to the first pixel under the
+    # line's own half level: short or blurred lines sit below the band threshold, so
+    # it can lie a few pixels out.
+    cols = np.empty((n, 2, _STEPS.size), np.intp)
+    np.subtract(jl[:, None], _STEPS, out=cols[:, 0])
+    np.add(jr[:, None], _STEPS, out=cols[:, 1])
+    cols = cols.reshape(2 * n, -1)
+    cl = np.minimum(np.maximum(cols, 0), W - 1)
+    r2 = np.empty(2 * n, np.intp)
+    r2[0::2] = rows
+    r2[1::2] = rows
     thr = bg + 0.5 * a2
-    vals = roi.ravel().take(r2[:, None] * W + np.clip(cols, 0, W - 1))
-    below = (vals < thr[:, None]) | (cols < 0) | (cols >= W)
+    vals = roi.ravel().take(cl + (r2 * W)[:, None])
+    below = vals < thr[:, None]
+    inside = cols == cl
+    below |= ~inside
     k = np.argmax(below, axis=1)
-    ii = np.arange(2 * nr)
+    ii = np.arange(2 * n)
     vo, vi = vals[ii, k], vals[ii, k - 1]
     co = cols[ii, k]
-    # Valid: a real crossing inside the window, not at the image border.
-    ok = (k >= 1) & (co >= 0) & (co < W) & (vo < thr) & (a2 > 0)
+    # Valid: a real crossing inside the window (there, ``below`` means under the
+    # line's half level), not at the image border.
+    ok = (k >= 1) & inside[ii, k] & (a2 > 0)
     if not edge_valid[0]:
         ok[0::2] &= co[0::2] > 0
     if not edge_valid[1]:
         ok[1::2] &= co[1::2] < W - 1
     den = np.where(ok, vi - vo, 1.0)
-    frac = np.where(ok, (thr - vo) / den, 0.0).reshape(nr, 2)
-    frac[:, 1] *= -1.0   # left ends step back in (+x) from the outside pixel, right ends in -x
-    x = co + frac.ravel()
+    frac = (thr - vo) / den
+    frac *= ok
+    frac[1::2] *= -1.0   # left ends step back in (+x) from the outside pixel, right ends in -x
+    x = co + frac
     B = _Bands()
     B.n = lb.size
     B.px, B.py, B.ok, B.amp = x, r2.astype(float), ok, a2
-    B.slope = den / np.where(a2 > 0, a2, 1.0)
-    band_of_line = np.zeros(nr, np.intp)
+    B.slope = den / np.maximum(a2, 1e-12)
+    band_of_line = np.zeros(n, np.intp)
     band_of_line[lb[1:]] = 1
-    B.band = np.repeat(np.cumsum(band_of_line), 2)
-    B.top = rows[lb].tolist()
-    B.bottom = rows[np.concatenate((lb[1:], [nr])) - 1].tolist()
-    B.left, B.right = lo.tolist(), hi.tolist()
+    np.cumsum(band_of_line, out=band_of_line)
+    B.band = np.empty(2 * n, np.intp)
+    B.band[0::2] = band_of_line
+    B.band[1::2] = band_of_line
+    B.top, B.bottom, B.left, B.right = top_l, bot_l, lo_l, hi_l
     B.touch = [bool((not edge_valid[0] and l_ <= 0) or (not edge_valid[1] and h_ >= W - 1))
-               for l_, h_ in zip(B.left, B.right)]
+               for l_, h_ in zip(lo_l, hi_l)]
     # Kasa moments of the valid points, per band, about ``origin``.
-    w = ok.astype(float)
-    u, v = (x - origin[0]) * w, (B.py - origin[1]) * w
-    z = u * u + v * v
     T = np.empty((10, x.size))
-    T[0], T[1], T[2], T[8] = w, u, v, z
+    w, u, v, z = T[0], T[1], T[2], T[8]
+    np.copyto(w, ok)
+    np.subtract(x, origin[0], out=u)
+    u *= w
+    np.subtract(B.py, origin[1], out=v)
+    v *= w
     np.multiply(u, u, out=T[3])
     np.multiply(v, v, out=T[4])
+    np.add(T[3], T[4], out=z)
     np.multiply(u, v, out=T[5])
     np.multiply(z, u, out=T[6])
     np.multiply(z, v, out=T[7])
     np.multiply(z, z, out=T[9])
-    B.mom = np.add.reduceat(T, 2 * lb, axis=1).T
+    B.mom = np.add.reduceat(T, 2 * lb, axis=1).T.tolist()
     return B
 
 
@@ -328,7 +368,7 @@ def _group_bands(B, max_groups: int = 32):
         for g in sorted(groups, key=lambda g: -g["bottom"]):
             if B.right[i] < g["left"] or B.left[i] > g["right"]:
                 continue
-            mom = g["mom"] + B.mom[i]
+            mom = [a + b for a, b in zip(g["mom"], B.mom[i])]
             cx, cy, r, rms = _kasa(mom)
             if not math.isfinite(r):
                 continue
@@ -360,7 +400,7 @@ def _group_bands(B, max_groups: int = 32):
             placed = True
             break
         if not placed:
-            groups.append({"bands": [i], "mom": B.mom[i].copy(), "widest": B.right[i] - B.left[i] + 1,
+            groups.append({"bands": [i], "mom": list(B.mom[i]), "widest": B.right[i] - B.left[i] + 1,
                            "n_gp": 0, "gmin": math.inf, "gmax": 0, "left": B.left[i], "right": B.right[i],
                            "bottom": B.bottom[i], "rms": 0.0})
     return [g["bands"] for g in groups]
@@ -402,34 +442,44 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
         Line (in ``rows`` units) of a fitted rising edge; nan when not measured.
     """
     s = p - 0.5
-    idx = np.flatnonzero((s[:-1] * s[1:] < 0) & (rows[1:] - rows[:-1] == 1))
+    cross = s[:-1] * s[1:] < 0
+    if rows[-1] - rows[0] != rows.size - 1:
+        cross &= rows[1:] - rows[:-1] == 1
+    idx = np.flatnonzero(cross)
     ne = int(idx.size)
     if ne < 3:
         return math.nan, math.nan, ne, math.inf, math.nan
     s0, s1 = s[idx], s[idx + 1]
-    t = rows[idx] + s0 / (s0 - s1)
-    rising = s1 > 0
+    # A few edges: the normal equations in plain Python.
+    t = (rows[idx] + s0 / (s0 - s1)).tolist()
+    rising = (s1 > 0).tolist()
     # Index edges by PWM period: rising edge k at a + k P, the falling edge after it
     # at a + k P + W (a falling edge before the first rising one has k = -1).
-    k = np.cumsum(rising) - 1.0
-    fall = (~rising).astype(float)
-    nf = float(fall.sum())
+    k, c = [], -1.0
+    for up in rising:
+        c += up
+        k.append(c)
+    fall = [0.0 if up else 1.0 for up in rising]
+    nf = sum(fall)
     if nf == 0 or nf == ne:
-        kk = np.arange(ne, dtype=float)
-        kc = kk - kk.mean()
-        P = float(kc @ (t - t.mean()) / (kc @ kc))
-        res = t - t.mean() - P * kc
-        se = max(math.sqrt(float(res @ res) / (ne - 2)), 0.01) / math.sqrt(float(kc @ kc))
-        rise = float(t[0]) if rising[0] else math.nan
+        km, tm = 0.5 * (ne - 1), sum(t) / ne
+        kc = [i - km for i in range(ne)]
+        skk = sum(v * v for v in kc)
+        P = sum(a * (b - tm) for a, b in zip(kc, t)) / skk
+        ssr = sum((b - tm - P * a) ** 2 for a, b in zip(kc, t))
+        se = max(math.sqrt(ssr / (ne - 2)), 0.01) / math.sqrt(skk)
+        rise = t[0] if rising[0] else math.nan
         return (P if P > 1.0 else math.nan), math.nan, ne, (se if P > 1.0 else math.inf), rise
     # Normal equations of t = a + P k + W fall.
-    sk, skk, skf = float(k.sum()), float(k @ k), float(k @ fall)
-    sol = _solve3(float(ne), sk, nf, skk, skf, nf, float(t.sum()), float(k @ t), float(fall @ t))
+    sk, skk = sum(k), sum(v * v for v in k)
+    skf = sum(a * b for a, b in zip(k, fall))
+    sol = _solve3(float(ne), sk, nf, skk, skf, nf, sum(t), sum(a * b for a, b in zip(k, t)),
+                  sum(a * b for a, b in zip(fall, t)))
     if sol is None:
         return math.nan, math.nan, ne, math.inf, math.nan
     a0, P, Wd = sol
-    res = a0 + P * k + Wd * fall - t
-    if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(float(res @ res) / ne) > max(0.75, 0.1 * P):
+    ssr = sum((a0 + P * a + Wd * f - b) ** 2 for a, f, b in zip(k, fall, t))
+    if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(ssr / ne) > max(0.75, 0.1 * P):
         return math.nan, math.nan, ne, math.inf, math.nan
     se = math.inf
     col = _solve3(float(ne), sk, nf, skk, skf, nf, 0.0, 1.0, 0.0)   # column of (X^T X)^-1
@@ -437,7 +487,7 @@ def _stripe_fit(p: np.ndarray, rows: np.ndarray):
         # Edge-time noise from the residuals; with three edges (no residual degrees
         # of freedom) a prior of 0.1 line, the scatter of half-level crossings of a
         # sharp, exposure-blurred edge interpolated between lines.
-        s_edge = max(math.sqrt(float(res @ res) / (ne - 3)), 0.01) if ne > 3 else 0.1
+        s_edge = max(math.sqrt(ssr / (ne - 3)), 0.01) if ne > 3 else 0.1
         se = s_edge * math.sqrt(col[1])
     return P, Wd, ne, se, float(a0)
 
@@ -454,35 +504,40 @@ def _refine_circle(x, y, cx, cy, r, iters=1):
     """
     n = float(x.size)
     gain = math.inf
+    J = np.empty((3, x.size))
+    J[2] = 1.0
     for it in range(iters + 1):
         du, dv = x - cx, y - cy
-        d = np.sqrt(du * du + dv * dv)
+        d = np.hypot(du, dv)
         if d.min() < 1e-9:
             break
-        ca, cb = du / d, dv / d
+        np.divide(du, d, out=J[0])
+        np.divide(dv, d, out=J[1])
         res = d - r
-        sa, sb = float(ca.sum()), float(cb.sum())
-        a11, a12, a22 = float(ca @ ca), float(ca @ cb), float(cb @ cb)
+        (a11, a12, sa), (_, a22, sb), _ = (J @ J.T).tolist()
         if it == iters:
             c11, c22 = a22 * n - sb * sb, a11 * n - sa * sa
             det = a11 * c11 + a12 * (sa * sb - a12 * n) + sa * (a12 * sb - sa * a22)
             if det > 0:
                 gain = math.sqrt(max(c11 + c22, 0.0) / det)
-            return float(cx), float(cy), float(r), float(math.sqrt(res @ res / n)), gain
-        step = _solve3(a11, a12, sa, a22, sb, n, float(ca @ res), float(cb @ res), float(res.sum()))
+            return float(cx), float(cy), float(r), math.sqrt(float(res @ res) / n), gain
+        b1, b2, b3 = (J @ res).tolist()
+        step = _solve3(a11, a12, sa, a22, sb, n, b1, b2, b3)
         if step is None:
             break
         cx, cy, r = cx + step[0], cy + step[1], r + step[2]
-    du, dv = x - cx, y - cy
-    res = np.sqrt(du * du + dv * dv) - r
-    return float(cx), float(cy), float(r), float(math.sqrt(res @ res / n)), gain
+    res = np.hypot(x - cx, y - cy) - r
+    return float(cx), float(cy), float(r), math.sqrt(float(res @ res) / n), gain
 
 
 def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
-    lut = np.zeros(B.n, bool)
-    lut[idx] = True
-    sel = B.ok & lut[B.band]
+    if len(idx) == B.n:
+        sel = B.ok     # one LED in the window: all its bands
+    else:
+        lut = np.zeros(B.n, bool)
+        lut[idx] = True
+        sel = B.ok & lut[B.band]
     x, y = B.px[sel], B.py[sel]
     if x.size < 4:
         return None
@@ -495,7 +550,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     left, right = min(B.left[i] for i in idx), max(B.right[i] for i in idx)
     widest = max(B.right[i] - B.left[i] + 1 for i in idx)
     span = bottom - top + 1
-    mom = B.mom[idx].sum(axis=0)
+    mom = [sum(c) for c in zip(*(B.mom[i] for i in idx))]
     cx, cy, r, rms = _kasa(mom)
     fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
     if not fitted:
@@ -548,16 +603,30 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     # and cuts through the pixels, so take the narrower chord of the line's two
     # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
     prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
-    npr = prow.size
-    xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
-    # nan (line outside the disc) propagates through and fails the n >= 2 test.
-    a = np.clip(np.ceil(np.maximum(xl[:npr], xl[npr:]) + 1.0), 0, W)
-    e = np.clip(np.floor(np.minimum(xr[:npr], xr[npr:]) - 1.0) + 1.0, 0, W)
+    if shape[0] == "circle":
+        # The narrower chord is the one on the border farther from the centre.
+        dy = np.abs(prow - cy)
+        dy += 0.5
+        h = r * r - dy * dy
+        np.sqrt(np.maximum(h, 0.0, out=h), out=h)   # 0 outside the disc: fails n >= 2
+        a = np.ceil((cx - h) + 1.0)
+        e = np.floor((cx + h) - 1.0) + 1.0
+    else:
+        npr = prow.size
+        xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
+        # nan (line outside the disc) propagates through and fails the n >= 2 test.
+        a = np.ceil(np.maximum(xl[:npr], xl[npr:]) + 1.0)
+        e = np.floor(np.minimum(xr[:npr], xr[npr:]) - 1.0) + 1.0
+    a = np.minimum(np.maximum(a, 0.0), W)
+    e = np.minimum(np.maximum(e, 0.0), W)
     n = e - a
     valid = n >= 2
-    if not valid.any():
+    if valid.all():
+        vr, av, ev, nv = prow, a.astype(np.intp), e.astype(np.intp), n
+    elif not valid.any():
         return None
-    vr, av, ev, nv = prow[valid], a[valid].astype(np.intp), e[valid].astype(np.intp), n[valid]
+    else:
+        vr, av, ev, nv = prow[valid], a[valid].astype(np.intp), e[valid].astype(np.intp), n[valid]
     Sf, i0, i1 = S.ravel(), vr * (W + 1), (vr + 1) * (W + 1)
     lev = (Sf.take(i1 + ev) - Sf.take(i1 + av) - Sf.take(i0 + ev) + Sf.take(i0 + av)) / nv - bg
     peak = float(lev.max())
@@ -610,23 +679,31 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             "edge_w": float(edge_w), "method": "disc"}
 
 
-def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg):
+def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None):
     """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
 
-    Returns the discs (``measure`` dicts).
+    ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
+    are computed when not given. Returns the discs (``measure`` dicts).
     """
     r0, c0 = box
     H, W = roi.shape
     if H < 2 or W < 3:
         return []
     edge_valid = (c0 > 0, c0 + W < img_shape[1])
-    S = cv2.integral(roi, sdepth=cv2.CV_64F)
+    if S is None:
+        S = cv2.integral(roi, sdepth=cv2.CV_64F)
     origin = (0.5 * W, 0.5 * H)
     out = []
     free = None     # uint8, 1 where no band or found disc explains the pixel yet
     first = None
     for _ in range(3):
-        peak = float(roi.max()) if free is None else cv2.minMaxLoc(roi, free)[1]
+        if free is not None:
+            peak = cv2.minMaxLoc(roi, free)[1]
+        elif peak is None:
+            peak = float(roi.max())
+        # (A 1 x 5 mean below never exceeds the maximum: these two tests hold for it too.)
+        if peak - bg <= floor or (first is not None and peak - bg < _PEEL_FRACTION * first):
+            break
         binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
         if free is not None:
             binary = binary & free
