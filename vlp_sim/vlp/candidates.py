@@ -175,13 +175,13 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
     # Outer contours and their boxes: cheaper than labelling with statistics on a
     # sparse mask.
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    rects = [cv2.boundingRect(c) for c in contours]
     out = []
-    for cnt in contours:
-        x, y, w, h = cv2.boundingRect(cnt)
-        peak = float(cv2.minMaxLoc(R[y:y + h, x:x + w])[1])
-        v0, v1 = max((y - 1) * s, 0), min((y + h + 1) * s, H)
-        u0, u1 = max((x - 1) * s, 0), min((x + w + 1) * s, W)
-        out.append((v0, v1, u0, u1, peak, (x, y, w, h)))
+    for (x, y, w, h) in rects:
+        v0, v1 = (y - 1) * s, (y + h + 1) * s
+        u0, u1 = (x - 1) * s, (x + w + 1) * s
+        out.append((v0 if v0 > 0 else 0, v1 if v1 < H else H, u0 if u0 > 0 else 0, u1 if u1 < W else W,
+                    cv2.minMaxLoc(R[y:y + h, x:x + w])[1], (x, y, w, h)))
     if len(out) > max_blobs:
         out.sort(key=lambda b: -b[4])
         out = out[:max_blobs]

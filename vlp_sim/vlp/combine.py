@@ -67,12 +67,15 @@ def _merge_bands(boxes, max_gap):
         merged = False
         out = []
         for b in sorted(boxes):
+            b0, b1, b2, b3 = b
+            b_band = b1 - b0 <= max_gap
             for m in out:
-                ov = min(b[3], m[3]) - max(b[2], m[2])
-                gap = max(b[0] - m[1], m[0] - b[1])
-                band_like = b[1] - b[0] <= max_gap and m[1] - m[0] <= max_gap
-                if ov >= 0.5 * min(b[3] - b[2], m[3] - m[2]) and gap <= (max_gap if band_like else 8):
-                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
+                m0, m1, m2, m3 = m
+                ov = (b3 if b3 < m3 else m3) - (b2 if b2 > m2 else m2)
+                gap = b0 - m1 if b0 - m1 > m0 - b1 else m0 - b1
+                wmin = b3 - b2 if b3 - b2 < m3 - m2 else m3 - m2
+                if ov >= 0.5 * wmin and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
+                    m[0], m[1], m[2], m[3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
                     merged = True
                     break
             else:
@@ -146,7 +149,7 @@ def disc_stripes(m, p_max):
     edge = m["period"] > 0
     if edge and m["n_edges"] >= 4 and m["period_se"] <= 3e-3 * m["period"]:
         m["beacon"], m["period_std"], m["phase_line"] = True, m["period_se"], m["rise"]
-        m["contrast"] = float(np.clip(1.0 - np.min(lev) / max(m["level"], 1e-12), 0.0, 1.0))
+        m["contrast"] = min(max(1.0 - float(lev.min()) / max(m["level"], 1e-12), 0.0), 1.0)
         return m
     fit = None
     if rows.size >= 8:

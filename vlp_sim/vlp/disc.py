@@ -194,8 +194,12 @@ def _line_runs(binary):
     ends = np.concatenate((brk, [xs.size])) - 1
     ry, rx0, rx1 = ys[starts], xs[starts], xs[ends]
     rn = ends - starts + 1
-    _, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
-    key = lab.ravel().take(ry * W + rx0).astype(np.int64) * H + ry
+    # Components of the set pixels' bounding box only (an LED covers a fraction of
+    # its window).
+    bx, by, bw, bh = cv2.boundingRect(pts)
+    _, lab = cv2.connectedComponentsWithAlgorithm(np.ascontiguousarray(binary[by:by + bh, bx:bx + bw]), 8,
+                                                  cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    key = lab.ravel().take((ry - by) * bw + (rx0 - bx)).astype(np.int64) * H + ry
     d = key[1:] - key[:-1]
     if d.size and not (d > 0).all():
         if (d < 0).any():
