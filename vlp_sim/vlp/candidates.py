@@ -36,10 +36,13 @@ import numpy as np
 from ..errors import VlpSimError
 from .envelope import MAX_ASPECT, axis_gradients
 
-__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large"]
+__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large", "MAX_BLOBS"]
 
 #: A vote needs the stripe direction to dominate by this factor; else "rows".
 AXIS_MARGIN = 1.3
+#: Most candidate regions kept from the reduced frame (docs/design.md section 15):
+#: the development photos have 4-35, a frame of hundreds is texture or a hostile input.
+MAX_BLOBS = 128
 
 
 class Frame:
@@ -155,8 +158,17 @@ def reduction_factor(H: int, W: int, d_min: float) -> int:
     return s
 
 
-def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int = 600) -> list:
+def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int = MAX_BLOBS,
+               counts: dict | None = None) -> list:
     """Connected regions of the reduced frame above ``thr``.
+
+    Parameters
+    ----------
+    max_blobs : int
+        Most regions returned: beyond it the smallest outlines (fewest contour points)
+        are dropped first, down to twice the cap, then the dimmest.
+    counts : dict, optional
+        Receives ``"blobs"``: the number of regions found before the cap.
 
     Returns
     -------
@@ -164,20 +176,27 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
         Boxes in full-resolution pixels (half-open, clipped to the frame), each
         padded by one reduced pixel (regions that close are joined later, with the
         bands of one LED), the region's peak in ``R`` (image units) and its
-        box in ``R`` (x, y, w, h); the ``max_blobs`` brightest when there are more.
+        box in ``R`` (x, y, w, h).
     """
     if R.dtype == np.uint8:
         mask = cv2.threshold(R, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
     else:
         mask = cv2.compare(R, float(thr), cv2.CMP_GT)
     if not cv2.countNonZero(mask):
+        if counts is not None:
+            counts["blobs"] = 0
         return []
     # Outer contours and their boxes: cheaper than labelling with statistics on a
     # sparse mask.
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    rects = [cv2.boundingRect(c) for c in contours]
+    if counts is not None:
+        counts["blobs"] = len(contours)
+    if len(contours) > 2 * max_blobs:
+        size = np.fromiter((len(c) for c in contours), np.int64, len(contours))
+        keep = np.sort(np.argpartition(-size, 2 * max_blobs)[:2 * max_blobs])
+        contours = [contours[i] for i in keep.tolist()]
     out = []
-    for (x, y, w, h) in rects:
+    for (x, y, w, h) in [cv2.boundingRect(c) for c in contours]:
         v0, v1 = (y - 1) * s, (y + h + 1) * s
         u0, u1 = (x - 1) * s, (x + w + 1) * s
         out.append((v0 if v0 > 0 else 0, v1 if v1 < H else H, u0 if u0 > 0 else 0, u1 if u1 < W else W,

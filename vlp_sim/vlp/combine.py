@@ -39,7 +39,8 @@ from .candidates import split_large
 from .disc import analyse_window, merge_boxes
 from .stripes import measure_stripes
 
-__all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "NON_BEACON_MAX", "ENVELOPE_MIN_CONF"]
+__all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "WorkBudget", "window_cost",
+           "WINDOW_COST", "WINDOW_PX_PER_UNIT", "STRIPES_COST", "NON_BEACON_MAX", "ENVELOPE_MIN_CONF"]
 
 NON_BEACON_MAX = 0.45    # confidence cap of a steady (unmodulated) light
 ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
@@ -55,12 +56,61 @@ STREAK_LEVEL = 0.5
 STREAK_CONTRAST = 0.3
 
 
+#: Work units of starting one window (crop, sharp-disc pass): the unit of WorkBudget ...
+WINDOW_COST = 1.0
+#: ... plus one unit per this many pixels of the window (per-pixel passes over it).
+WINDOW_PX_PER_UNIT = 16384
+
+
+def window_cost(box) -> float:
+    """Work units of starting the analysis of a window (r0, r1, c0, c1)."""
+    return WINDOW_COST + (box[1] - box[0]) * (box[3] - box[2]) / WINDOW_PX_PER_UNIT
+#: Work units of one envelope-normalised stripe fit of a disc's profile (measure_stripes),
+#: plus one per 128 lines of the profile.
+STRIPES_COST = 2.0
+
+
+class WorkBudget:
+    """Work units left for one frame's analysis (detection's bound on work, docs/design.md section 15).
+
+    One unit is about one window's sharp-disc pass (:data:`WINDOW_COST`); a disc
+    measured costs :data:`vlp_sim.vlp.disc.DISC_COST`, a stripe fit of its profile
+    :data:`STRIPES_COST`, a luminaire of the envelope path
+    :data:`vlp_sim.vlp.envelope.LUMINAIRE_COST`. The steps ask before they start
+    (:meth:`take`); what is refused is skipped and counted.
+
+    Parameters
+    ----------
+    units : float
+        Units available.
+    """
+
+    def __init__(self, units: float):
+        self.total = float(units)
+        self.left = float(units)
+        self.refused = 0
+
+    def take(self, cost: float) -> bool:
+        """Spend ``cost`` units if they are left (True), else refuse and count it (False)."""
+        if self.left < cost:
+            self.refused += 1
+            return False
+        self.left -= cost
+        return True
+
+    def spend(self, cost: float) -> None:
+        """Spend ``cost`` units unconditionally (a step that cannot stop half way)."""
+        self.left -= cost
+
+
 def _merge_bands(boxes, max_gap):
     """Union of boxes (r0, r1, c0, c1) that could be bands of one LED: overlapping across
     the lines by half the narrower one and at most ``max_gap`` lines apart along them
     (a dark stripe) when both are band-like (no longer than ``max_gap`` lines, one
     bright stripe at most), else at most 8 lines apart. Long lit structures then do
     not chain windows across the frame."""
+    if len(boxes) > 48:
+        return _merge_bands_many(boxes, max_gap)
     boxes = [list(b) for b in boxes]
     merged = True
     while merged and len(boxes) > 1:
@@ -82,6 +132,44 @@ def _merge_bands(boxes, max_gap):
                 out.append(b)
         boxes = out
     return [tuple(int(v) for v in b) for b in boxes]
+
+
+def _merge_bands_many(boxes, max_gap):
+    """:func:`_merge_bands` for many boxes: the same rule, pairs tested at once with NumPy,
+    the connected groups joined, until no pair qualifies (quadratic in the number of
+    boxes, which the search caps at :data:`vlp_sim.vlp.candidates.MAX_BLOBS`)."""
+    B = np.asarray(boxes, np.int64).reshape(-1, 4)
+    while B.shape[0] > 1:
+        r0, r1, c0, c1 = B.T
+        n = r0.size
+        ov = np.minimum(c1[:, None], c1[None, :]) - np.maximum(c0[:, None], c0[None, :])
+        w = c1 - c0
+        gap = np.maximum(r0[:, None] - r1[None, :], r0[None, :] - r1[:, None])
+        band = r1 - r0 <= max_gap
+        A = (ov >= 0.5 * np.minimum(w[:, None], w[None, :])) & (
+            gap <= np.where(band[:, None] & band[None, :], max_gap, 8))
+        np.fill_diagonal(A, False)
+        if not A.any():
+            break
+        # Connected groups: smallest label among neighbours, with pointer jumping.
+        lab = np.arange(n)
+        while True:
+            nl = np.minimum(lab, np.where(A, lab[None, :], n).min(axis=1))
+            nl = nl[nl]
+            if np.array_equal(nl, lab):
+                break
+            lab = nl
+        _, g = np.unique(lab, return_inverse=True)
+        m = int(g.max()) + 1
+        out = np.empty((m, 4), np.int64)
+        out[:, 0], out[:, 2] = np.iinfo(np.int64).max, np.iinfo(np.int64).max
+        out[:, 1], out[:, 3] = np.iinfo(np.int64).min, np.iinfo(np.int64).min
+        np.minimum.at(out[:, 0], g, r0)
+        np.maximum.at(out[:, 1], g, r1)
+        np.minimum.at(out[:, 2], g, c0)
+        np.maximum.at(out[:, 3], g, c1)
+        B = out
+    return [tuple(int(v) for v in b) for b in B]
 
 
 def windows(blobs, roll_rows: bool, shape_rf, max_gap: int, R, bg, thr_r, s):
@@ -133,7 +221,7 @@ def _contiguous_profile(lev, nv, rows):
     return p, w, r0
 
 
-def disc_stripes(m, p_max):
+def disc_stripes(m, p_max, budget=None):
     """Stripe evidence and period for a sharp disc (``_measure`` result, updated in place).
 
     A disc whose edge-time fit is precise (at least 4 edges, standard error under 0.3 %
@@ -153,6 +241,8 @@ def disc_stripes(m, p_max):
         return m
     fit = None
     if rows.size >= 8:
+        if budget is not None:
+            budget.spend(STRIPES_COST + rows.size / 128.0)
         p, w, r0 = _contiguous_profile(lev, nv, rows)
         fit = measure_stripes(np.maximum(p, 0.0), w, p_max=p_max,
                               period_guess=m["period"] if edge else None)
@@ -253,7 +343,7 @@ def _from_luminaire(lum, r0, c0, shape_rf):
             "phase_line": lum["phase_line"] + r0 if beacon else math.nan, "method": "envelope", "fit": fit}
 
 
-def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_max):
+def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_max, budget=None):
     """Detections of one window (module docstring).
 
     Parameters
@@ -273,6 +363,8 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         Diameter range (px).
     p_max : float
         Longest stripe period searched (lines).
+    budget : WorkBudget, optional
+        Work left for the frame: discs and luminaires are measured while it lasts.
 
     Returns
     -------
@@ -297,16 +389,16 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         S = cv2.integral(np.ascontiguousarray(native), sdepth=cv2.CV_32S)
     else:
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
-    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak)
+    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak, budget)
     for m in discs:
-        disc_stripes(m, p_max)
+        disc_stripes(m, p_max, budget)
     if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and _unexplained(
             roi, bg, discs, r0, c0) < _PEEL_FRACTION * max(m["level"] for m in discs):
         # Sharp striped discs explain the window's light (renders, clean cameras): the
         # envelope path would find the same LEDs, less precisely.
         return discs
     lums = envelope.analyse_window(roi, bg, sigma, floor, p_max=p_max, d_min=d_min, d_max=d_max,
-                                    edge_valid=(c0 > 0, c1 < shape_rf[1]))
+                                    edge_valid=(c0 > 0, c1 < shape_rf[1]), budget=budget)
     out, used = [], set()
     for lum in lums:
         lc, lr = lum["c"] + c0, lum["r_"] + r0

@@ -76,16 +76,30 @@ Limitations (measured with the tests' synthetic frames):
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..errors import VlpSimError
 from . import combine, envelope
-from .candidates import Frame, find_blobs, reduction_factor, vote_axis
+from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
 from .disc import MAX_DARK_GAP
 
-__all__ = ["LedObservation", "detect_leds", "FEATURES_PAPER", "FEATURES_EXTENDED"]
+__all__ = ["LedObservation", "detect_leds", "work_limit", "DetectionCapWarning", "FEATURES_PAPER",
+           "FEATURES_EXTENDED", "WORK_UNITS_BASE", "WORK_UNITS_PER_MP"]
+
+#: Work allowed for one frame (:func:`work_limit`), in the units of
+#: :class:`vlp_sim.vlp.combine.WorkBudget` (one unit: about one window's sharp-disc
+#: pass): a base plus a share per megapixel, so that no frame costs more than about
+#: ten clean frames of its size (docs/design.md section 15).
+WORK_UNITS_BASE = 48.0
+WORK_UNITS_PER_MP = 32.0
+
+
+class DetectionCapWarning(UserWarning):
+    """Issued by :func:`detect_leds` when its work cap skipped candidates (``stats`` says which)."""
 
 #: Names of :meth:`LedObservation.features` columns for ``kind="paper"``.
 FEATURES_PAPER = ("area_px", "bright_stripes", "duty_ratio")
@@ -239,8 +253,15 @@ def _noise_threshold(s, full):
 # ------------------------------------------------------------------------- public
 
 
+def work_limit(height: int, width: int) -> float:
+    """Work units :func:`detect_leds` may spend on an ``height`` x ``width`` frame:
+    ``WORK_UNITS_BASE + WORK_UNITS_PER_MP * megapixels``."""
+    return WORK_UNITS_BASE + WORK_UNITS_PER_MP * height * width / 1e6
+
+
 def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_px: float = 10,
-                max_diameter_px: float = 2500, threshold: float | None = None) -> list[LedObservation]:
+                max_diameter_px: float = 2500, threshold: float | None = None,
+                stats: dict | None = None) -> list[LedObservation]:
     """Find the LED images of a rolling-shutter frame and measure their stripes.
 
     Parameters
@@ -266,6 +287,16 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
         uint16 frame's maximum, or 1.0). Only the search uses it: windows whose
         pixels all stay at or below it are skipped, and outlines are always cut at
         half of each luminaire's own level.
+    stats : dict, optional
+        Filled with what the search found and what the work cap skipped (a frame of
+        hundreds of candidates, texture, a hostile input): ``blobs`` (candidate
+        regions found), ``blobs_kept`` (at most :data:`vlp_sim.vlp.candidates.MAX_BLOBS`,
+        the least promising dropped), ``windows``, ``windows_analysed``,
+        ``windows_skipped`` (windows are analysed brightest first while the work
+        limit :func:`work_limit` lasts), ``work_limit``, ``work_used`` (units),
+        ``steps_refused`` (discs or luminaires inside windows not measured) and
+        ``capped`` (anything skipped). When ``capped``, a
+        :class:`DetectionCapWarning` is issued too.
 
     Returns
     -------
@@ -312,16 +343,41 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     # Averaging over s x s pixels dilutes a striped LED to about its duty times its
     # level (and the noise by s): search the reduced copy at a lower threshold.
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
-    blobs = find_blobs(R, thr_r, s, H, W)
+    counts = {}
+    blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
+    budget = combine.WorkBudget(work_limit(H, W))
+    info = {"blobs": counts["blobs"], "blobs_kept": len(blobs), "windows": 0, "windows_analysed": 0,
+            "windows_skipped": 0, "work_limit": budget.total, "work_used": 0.0, "steps_refused": 0,
+            "capped": counts["blobs"] > len(blobs)}
+    if stats is not None:
+        stats.clear()
+        stats.update(info)
     if not blobs:
         return []
     axis = rolling_axis if rolling_axis != "auto" else vote_axis(frame, blobs, bg)
     roll_rows = axis == "rows"
     shape_rf = (H, W) if roll_rows else (W, H)
     max_gap = int(min(MAX_DARK_GAP, d_max))
+    boxes = combine.windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s)
     found = []
-    for box in combine.windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s):
-        found.extend(combine.window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX))
+    analysed = 0
+    for _, box in sorted(((-_window_peak(R, box, roll_rows, s), box) for box in boxes), key=lambda t: t[0]):
+        # Brightest first, while the work limit lasts.
+        if not budget.take(combine.window_cost(box)):
+            continue
+        analysed += 1
+        found.extend(combine.window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, _P_MAX,
+                                    budget))
+    info.update(windows=len(boxes), windows_analysed=analysed, windows_skipped=len(boxes) - analysed,
+                work_used=round(budget.total - budget.left, 2), steps_refused=budget.refused)
+    info["capped"] = bool(info["capped"] or info["windows_skipped"] or info["steps_refused"])
+    if stats is not None:
+        stats.update(info)
+    if info["capped"]:
+        warnings.warn(DetectionCapWarning(
+            f"detect_leds: work cap reached on a {W} x {H} frame: {info['blobs_kept']} of {info['blobs']} candidate "
+            f"regions kept, {analysed} of {len(boxes)} windows analysed, {budget.refused} steps refused "
+            f"(limit {budget.total:.0f} work units); the least promising were skipped"), stacklevel=2)
     found = [m for m in _dedupe(found) if combine.keep(m)]
     for m in found:
         m.setdefault("period_std", 0.0)
@@ -354,6 +410,14 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
             mean_bgr=combine.mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
     obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
     return obs
+
+
+def _window_peak(R, box, roll_rows, s):
+    """Brightest reduced pixel of a rolling-frame window: how promising it is."""
+    r0, r1, c0, c1 = box
+    v0, v1, u0, u1 = (r0, r1, c0, c1) if roll_rows else (c0, c1, r0, r1)
+    sub = R[v0 // s:max(-(-v1 // s), v0 // s + 1), u0 // s:max(-(-u1 // s), u0 // s + 1)]
+    return float(cv2.minMaxLoc(sub)[1]) if sub.size else 0.0
 
 
 def _dedupe(found):

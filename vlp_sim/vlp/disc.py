@@ -19,13 +19,18 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP"]
+__all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
 _STEPS = np.arange(_WALK + 1)
 _BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
 _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
+#: Work units of measuring one group of bands (:func:`measure`), in the units of
+#: :class:`vlp_sim.vlp.combine.WorkBudget` (one unit: about one window's sharp-disc pass).
+DISC_COST = 0.1
+#: Work units of one ellipse tried for a union of bands (a tilted disc).
+ELLIPSE_COST = 0.3
 
 
 # ----------------------------------------------------------------------- geometry
@@ -353,14 +358,16 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
 # ------------------------------------------------------------------ one window
 
 
-def _group_bands(B, max_groups: int = 32):
+def _group_bands(B, max_groups: int = 32, budget=None):
     """Join the bright bands of each LED (module docstring, step 3).
 
     Returns
     -------
     list of band-index lists
         Empty when the bands form more than ``max_groups`` groups: a textured, lit
-        surface, not LEDs (the envelope path still looks at the window).
+        surface, not LEDs (the envelope path still looks at the window). Each ellipse
+        tried for a union asks ``budget`` for :data:`ELLIPSE_COST`; refused, the union
+        is not made.
     """
     order = sorted(range(B.n), key=lambda i: (B.top[i], B.left[i]))
     groups: list[dict] = []
@@ -381,7 +388,7 @@ def _group_bands(B, max_groups: int = 32):
             half_w = r
             if rms > tol:
                 # A tilted camera sees an ellipse, which a circle misses by pixels too.
-                el = _group_ellipse(B, g["bands"] + [i])
+                el = _group_ellipse(B, g["bands"] + [i], budget)
                 if el is None or el[5] > tol:
                     continue
                 rms, half_w = el[5], _ellipse_extent(el[0], el[1], el[2])[0]
@@ -410,12 +417,13 @@ def _group_bands(B, max_groups: int = 32):
     return [g["bands"] for g in groups]
 
 
-def _group_ellipse(B, idx):
-    """Ellipse through the valid edge points of bands ``idx``; None unless plausible."""
+def _group_ellipse(B, idx, budget=None):
+    """Ellipse through the valid edge points of bands ``idx``; None unless plausible (or
+    ``budget`` refuses :data:`ELLIPSE_COST`)."""
     lut = np.zeros(B.n, bool)
     lut[idx] = True
     sel = B.ok & lut[B.band]
-    if sel.sum() < 12:
+    if sel.sum() < 12 or (budget is not None and not budget.take(ELLIPSE_COST)):
         return None
     el = _fit_ellipse(B.px[sel], B.py[sel])
     # A disc tilted by up to ~60 degrees; flatter conics are chance fits.
@@ -683,11 +691,14 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             "edge_w": float(edge_w), "method": "disc"}
 
 
-def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None):
+def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None):
     """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
 
     ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
-    are computed when not given. Returns the discs (``measure`` dicts).
+    are computed when not given. ``budget`` (an object with ``take(cost) -> bool``,
+    :class:`vlp_sim.vlp.combine.WorkBudget`) is asked for :data:`DISC_COST` before each
+    group of bands is measured; when it refuses, the window's analysis stops there.
+    Returns the discs (``measure`` dicts).
     """
     r0, c0 = box
     H, W = roi.shape
@@ -736,7 +747,9 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         B = _bands(roi, S, bg, runs, edge_valid, origin, d_max)
         if B is None:
             continue
-        for idx in _group_bands(B):
+        for idx in _group_bands(B, budget=budget):
+            if budget is not None and not budget.take(DISC_COST):
+                return out
             m = measure(B, idx, roi, S, bg, origin, (r0, c0), img_shape, d_min, d_max)
             if m is None:
                 continue

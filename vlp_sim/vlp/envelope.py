@@ -63,7 +63,8 @@ import numpy as np
 from .stripes import StripeFit, measure_stripes, upper_envelope
 
 __all__ = ["analyse_window", "axis_gradients", "aspect_ratio", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
-           "BEACON_CYCLES"]
+           "BEACON_CYCLES", "CORE_COST", "REFILL_COST", "LUMINAIRE_COST", "LUMINAIRE_PX_PER_UNIT",
+           "LINES_PER_UNIT"]
 
 #: Least fitted stripe contrast (envelope units) of a modulated luminaire.
 BEACON_CONTRAST = 0.4
@@ -73,6 +74,16 @@ BEACON_R2 = 0.5
 BEACON_CYCLES = 1.5
 #: Largest relative standard error of the period.
 BEACON_REL_STD = 0.05
+#: Work units (:class:`vlp_sim.vlp.combine.WorkBudget`) of one core (its fill: plus one
+#: unit per LUMINAIRE_PX_PER_UNIT pixels of the window), of the stripe fit that refills
+#: a thin core, and of a luminaire's support, outline and stripes (both plus one unit
+#: per LINES_PER_UNIT lines of the window, twice for a luminaire: stripe fits cost
+#: with the profile's length).
+CORE_COST = 0.25
+LUMINAIRE_PX_PER_UNIT = 131072
+REFILL_COST = 1.0
+LUMINAIRE_COST = 2.0
+LINES_PER_UNIT = 256
 
 _SUPPORT = 0.05        # support: envelope above this fraction of the luminaire's peak
 _ON_LINE = 0.8         # a line is "on" when its level is within 20 % of the envelope's
@@ -165,7 +176,8 @@ def aspect_ratio(core) -> float:
 
 
 def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_max: float,
-                   d_min: float, d_max: float, edge_valid=(True, True), max_luminaires: int = 6) -> list[dict]:
+                   d_min: float, d_max: float, edge_valid=(True, True), max_luminaires: int = 6,
+                   budget=None) -> list[dict]:
     """Luminaires of one window (rolling frame), by their brightness envelope.
 
     Parameters
@@ -182,6 +194,12 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         Range of outline diameters (px) kept.
     edge_valid : (bool, bool)
         False where the window's left / right side is the image border.
+    max_luminaires : int
+        Most luminaires looked for in the window.
+    budget : object, optional
+        Asked (``take(cost) -> bool``, :class:`vlp_sim.vlp.combine.WorkBudget`) before
+        each core (:data:`CORE_COST`) and each luminaire measured
+        (:data:`LUMINAIRE_COST`); when it refuses, the search stops.
 
     Returns
     -------
@@ -214,6 +232,8 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
             first = pk
         elif pk < _PEEL * first:
             break
+        if budget is not None and not budget.take(CORE_COST + H * W / LUMINAIRE_PX_PER_UNIT):
+            break
         # The core: pixels of the envelope above half the peak, connected to it, not
         # explained yet (blanked pixels are barriers of the fill).
         fill = np.zeros((H + 2, W + 2), np.uint8)
@@ -225,6 +245,8 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         # one): measure the period on its own columns and fill its dark stripes.
         P0 = None
         extent = None
+        if budget is not None and h < 0.7 * w:
+            budget.spend(REFILL_COST + H / LINES_PER_UNIT)   # _refill fits the stripes of such a core
         refilled = _refill(A, F, free, (x0, y0, w, h), (px, py), pk, L, noise, p_max)
         if refilled is not None:
             F, (x0, y0, w, h), core, P0, extent = refilled
@@ -237,6 +259,8 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
             out.append({"rejected": True, "core_box": (x0, y0, x0 + w - 1, y0 + h - 1), "core": core,
                         "c": x0 + 0.5 * w, "r_": y0 + 0.5 * h, "radius": math.sqrt(area / math.pi)})
             continue
+        if budget is not None and not budget.take(LUMINAIRE_COST + 2.0 * H / LINES_PER_UNIT):
+            break
         lum = _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid)
         # Blank the core with a margin of half its size before the next peak (its glow
         # falls below the next peak's fifth; its whole support may reach neighbours).
