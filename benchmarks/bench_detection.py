@@ -1,6 +1,6 @@
 """LED detection speed on one core: detect_leds against cv2.threshold passes over the same frame.
 
-    .venv/bin/python benchmarks/bench_detection.py [--repeats 300] [--photos [JPG ...]] [--json results/bench_detection.json]
+    .venv/bin/python benchmarks/bench_detection.py [--repeats 300] [--photos [JPG ...]] [--hostile] [--json results/benchmarks/detection.json]
 
 Two measurements, each as a ratio of medians within one loop that alternates the
 timings (``cv2.setNumThreads(1)``), so that a loaded machine slows both alike:
@@ -11,6 +11,10 @@ timings (``cv2.setNumThreads(1)``), so that a loaded machine slows both alike:
    ``detect_leds`` + ``features("extended")`` against one ``cv2.threshold`` of the
    frame. ``--synthetic`` uses a closed-form frame with the same two LEDs instead (no
    Mitsuba needed).
+3. **Hostile frames** (``--hostile``; the bound of docs/design.md section 15): dots,
+   striped dots and random blobs at 512 x 384 and 2048 x 1536, each ``detect_leds``
+   (best of 3) over a clean frame of the same size (one striped LED, best of 5), with
+   the work units spent and whether the cap skipped anything.
 2. **Photos** (target <= 10 passes of the BGR threshold): each 33.6 MP development
    photo as ``cv2.imread`` decodes it (7712 x 4352 x 3 uint8), ``detect_leds`` against
    ``cv2.threshold`` of that BGR array (the target's unit) and, printed too, against
@@ -116,6 +120,71 @@ def bench_photos(paths, repeats):
     return rows
 
 
+def hostile_frames(h: int, w: int) -> dict:
+    """The hostile set: regular dots, striped dots and random blobs (uint8, h x w)."""
+    import cv2 as _cv2
+
+    def dots(pitch, d, period=0):
+        img = np.zeros((h, w), np.uint8)
+        for cy in range(pitch // 2, h, pitch):
+            for cx in range(pitch // 2, w, pitch):
+                _cv2.circle(img, (cx, cy), d // 2, 255, -1)
+        if period:
+            img[(np.arange(h) // (period // 2)) % 2 == 1] = 0
+        return img
+
+    def blobs(seed, striped):
+        rng = np.random.default_rng(seed)
+        img = np.zeros((h, w), np.uint8)
+        for _ in range(int(2000 * h * w / (384 * 512))):
+            _cv2.circle(img, (int(rng.uniform(0, w)), int(rng.uniform(0, h))), int(rng.uniform(5, 30)),
+                        int(rng.uniform(80, 255)), -1)
+        if striped:
+            img[((np.arange(h) / 11.3) % 1.0) > 0.5] //= 8
+        return img
+
+    return {"dots 16/8": dots(16, 8), "dots 24/10": dots(24, 10), "dots 40/16": dots(40, 16), "dots 64/30": dots(64, 30),
+            "striped dots 16/8": dots(16, 8, 4), "striped dots 40/24": dots(40, 24, 6),
+            "striped dots 80/60": dots(80, 60, 10), "random blobs": blobs(1, False),
+            "random striped blobs": blobs(0, True)}
+
+
+def bench_hostile(sizes=((384, 512), (1536, 2048))):
+    """Per size: cost of each hostile frame over a clean frame (one striped LED) of that size."""
+    import warnings
+
+    from vlp_sim.vlp.detection import DetectionCapWarning
+
+    def best(img, n):
+        t = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            detect_leds(img)
+            t.append(time.perf_counter() - t0)
+        return min(t)
+
+    rows = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DetectionCapWarning)
+        for h, w in sizes:
+            yy, xx = np.mgrid[0:h, 0:w]
+            clean = np.zeros((h, w), np.uint8)
+            clean[((yy - h / 2) ** 2 + (xx - w / 2) ** 2 < 40 ** 2) & ((yy // 4) % 2 == 0)] = 220
+            t_clean = best(clean, 5)
+            for name, img in hostile_frames(h, w).items():
+                stats = {}
+                detect_leds(img, stats=stats)
+                t = best(img, 3)
+                rows.append({"size": [w, h], "frame": name, "ms": round(1e3 * t, 2), "clean_ms": round(1e3 * t_clean, 3),
+                             "ratio": round(t / t_clean, 1), "work_used": stats["work_used"],
+                             "work_limit": round(stats["work_limit"], 1), "capped": stats["capped"]})
+                print(f"{w}x{h} {name:22s} {1e3 * t:8.2f} ms = {t / t_clean:6.1f} clean frames ({1e3 * t_clean:.2f} ms) | "
+                      f"work {stats['work_used']:6.1f} of {stats['work_limit']:.0f} units{' (capped)' if stats['capped'] else ''}")
+    worst = {f"{w}x{h}": max(r["ratio"] for r in rows if r["size"] == [w, h]) for h, w in sizes}
+    print("worst ratio per size:", worst)
+    return {"frames": rows, "worst_ratio": worst}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=str(ROOT / "scenes" / "paper_rig.toml"))
@@ -123,6 +192,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=300)
     ap.add_argument("--photos", nargs="*", help="33.6 MP photos to time (no paths: the development photos)")
     ap.add_argument("--photo-repeats", type=int, default=7)
+    ap.add_argument("--hostile", action="store_true", help="also time the hostile frames of the work cap")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args()
 
@@ -170,6 +240,9 @@ def main() -> None:
         else:
             print("no photos found (give paths, or set VLP_SIM_REALDATA)")
         out["photos"] = bench_photos(photos, args.photo_repeats)
+    if args.hostile:
+        print("hostile frames (detect_leds over a clean frame of the same size, one core):")
+        out["hostile"] = bench_hostile()
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

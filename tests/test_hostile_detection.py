@@ -23,10 +23,11 @@ import pytest
 from vlp_sim.vlp.candidates import MAX_BLOBS
 from vlp_sim.vlp.detection import DetectionCapWarning, detect_leds, work_limit
 
-#: The stated bound: no image costs more than this many clean frames of its size (a
-#: clean frame: one striped LED on black). Measured on the hostile images of
-#: benchmarks/bench_detection.py --hostile (docs/design.md section 15): at most ~40x at
-#: 512 x 384 and ~60x at 2048 x 1536 on the loaded 2-core machine; the dots below ~8-14x.
+#: The stated bound at 512 x 384: no image costs more than this many clean frames of
+#: its size (a clean frame: one striped LED on black). Measured with
+#: ``benchmarks/bench_detection.py --hostile`` (docs/design.md section 15, 2-core
+#: machine under load): at most 38x at 512 x 384 (the three frames below 13-38x) and
+#: 85x at 2048 x 1536, where the work limit grows with the frame.
 MAX_COST_RATIO = 60.0
 
 
