@@ -70,7 +70,10 @@ def _detect_photo(name: str):
     if name not in _CACHE:
         img = cv2.imread(str(LUX / name), cv2.IMREAD_COLOR)
         assert img is not None, name
-        _CACHE[name] = detect_leds(img)
+        stats = {}
+        _CACHE[name] = detect_leds(img, stats=stats)
+        # The work limit never bites on a real photo (measured: 51-535 of 1122 units).
+        assert not stats["capped"] and stats["work_used"] < 0.7 * stats["work_limit"], stats
     return _CACHE[name]
 
 
