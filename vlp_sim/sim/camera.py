@@ -23,6 +23,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .motion import Motion
+from .optics import Optics
+
 
 def rot_x(a: float) -> np.ndarray:
     """Rotation about x by ``a`` radians."""
@@ -129,6 +132,12 @@ class Camera:
         Start of row 0's exposure (s).
     rolling_axis : {"rows", "columns"}
         Readout direction: "rows" means row r starts at ``frame_start + r * row_time``.
+    optics : Optics
+        Lens effects applied to each basis image (default: an ideal lens).
+    motion : Motion
+        Velocities of the camera during the frame (default: still).
+    focal_length_m : float or None
+        Focal length in metres when the scene gives it (needed for defocus).
     """
 
     width: int
@@ -142,9 +151,23 @@ class Camera:
     row_time_s: float = 2e-5
     frame_start_s: float = 0.0
     rolling_axis: str = "rows"
+    optics: Optics = field(default_factory=Optics)
+    motion: Motion = field(default_factory=Motion)
+    focal_length_m: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "dist", np.asarray(self.dist, float).reshape(5))
+
+    @property
+    def key(self) -> tuple:
+        """Hashable summary of the geometry and timing (for caches)."""
+        return (self.width, self.height, self.fx, self.fy, self.cx, self.cy, tuple(self.dist), self.exposure_s,
+                self.row_time_s, self.frame_start_s, self.rolling_axis)
+
+    @property
+    def reference_time_s(self) -> float:
+        """Time of the pose (s): the centre of the exposure of the middle readout line."""
+        return self.frame_start_s + 0.5 * (self.n_lines - 1) * self.row_time_s + 0.5 * self.exposure_s
 
     @property
     def K(self) -> np.ndarray:
@@ -195,9 +218,57 @@ class Camera:
         return (pts - pose.position_m) @ pose.R_world_from_camera
 
     def normalized(self, pixels: np.ndarray) -> np.ndarray:
-        """Undistorted normalised image coordinates (x_n, y_n) of pixels, (N, 2)."""
-        px = np.asarray(pixels, float).reshape(-1, 1, 2)
-        if self.has_distortion:
-            return cv2.undistortPoints(px, self.K, self.dist).reshape(-1, 2)
-        q = px.reshape(-1, 2)
-        return np.stack([(q[:, 0] - self.cx) / self.fx, (q[:, 1] - self.cy) / self.fy], axis=1)
+        """Undistorted normalised image coordinates (x_n, y_n) of pixels, (N, 2).
+
+        With distortion, OpenCV's iterative inversion starts Newton's method on the
+        Brown-Conrady model (the one ``cv2.projectPoints`` applies), which then
+        reproduces the pixels to about 1e-9 px, also in strongly distorted corners
+        where the plain fixed-point iteration does not converge.
+        """
+        px = np.asarray(pixels, float).reshape(-1, 2)
+        if not self.has_distortion:
+            return np.stack([(px[:, 0] - self.cx) / self.fx, (px[:, 1] - self.cy) / self.fy], axis=1)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
+        q = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.dist, None, None, None, crit).reshape(-1, 2)
+        target = np.stack([(px[:, 0] - self.cx) / self.fx, (px[:, 1] - self.cy) / self.fy], axis=1)
+        k1, k2, p1, p2, k3 = self.dist
+        for _ in range(8):
+            x, y = q[:, 0], q[:, 1]
+            r2 = x * x + y * y
+            rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            drad = 2 * (k1 + r2 * (2 * k2 + 3 * k3 * r2))  # d rad / d(r2) times 2
+            fx = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - target[:, 0]
+            fy = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - target[:, 1]
+            a = rad + x * x * drad + 2 * p1 * y + 6 * p2 * x
+            b = x * y * drad + 2 * p1 * x + 2 * p2 * y
+            c = x * y * drad + 2 * p1 * x + 2 * p2 * y
+            d = rad + y * y * drad + 6 * p1 * y + 2 * p2 * x
+            det = a * d - b * c
+            det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+            dx = (d * fx - b * fy) / det
+            dy = (a * fy - c * fx) / det
+            q = q - np.stack([dx, dy], axis=1)
+            if max(np.abs(dx).max(initial=0), np.abs(dy).max(initial=0)) < 1e-13:
+                break
+        return q
+
+    def distort_normalized(self, q: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of undistorted normalised points (N, 2): the forward lens model."""
+        q = np.asarray(q, float).reshape(-1, 2)
+        pts = np.concatenate([q, np.ones((len(q), 1))], axis=1)
+        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
+        return uv.reshape(-1, 2)
+
+    def field_limit_q2(self) -> float:
+        """Largest ``x_n**2 + y_n**2`` that the frame sees (from its border), with a 10 % margin.
+
+        Points further out are outside the field of view even where a strong
+        distortion polynomial would fold them back into the frame.
+        """
+        W, H = self.width, self.height
+        u = np.linspace(-0.5, W - 0.5, 65)
+        v = np.linspace(-0.5, H - 0.5, 49)
+        border = np.concatenate([np.stack([u, np.full_like(u, -0.5)], 1), np.stack([u, np.full_like(u, H - 0.5)], 1),
+                                 np.stack([np.full_like(v, -0.5), v], 1), np.stack([np.full_like(v, W - 0.5), v], 1)])
+        q = self.normalized(border)
+        return float(1.21 * np.max(np.sum(q * q, axis=1)))

@@ -1,25 +1,40 @@
-"""Rolling-shutter rendering by basis compositing (docs/design.md section 4).
+"""Rolling-shutter rendering by basis compositing (docs/design.md sections 4, 12-15).
 
-Per camera pose we render, with Mitsuba, one *basis* image per LED (that LED
-alone at full power) plus an *ambient* image (every LED off). Light transport
-is linear in emitter power and the scene is static within a frame, so the
-frame is exactly::
+Light transport is linear in emitter power and the scene is static within a
+frame, so a frame is exactly::
 
-    image(r, c) = ambient(r, c) + sum_k w_k(r) * basis_k(r, c)
+    image(r, c) = w_amb(r) ambient(r, c) + sum_k w_k(r) basis_k(r, c)
 
-with w_k(r) the fraction of row r's exposure during which LED k is on
-(:meth:`vlp_sim.led.LedProfile.row_weights`). Any number of frames (phases,
-exposures, noise) then cost a multiply-add each.
+with w_k(r) the mean (filtered) output of luminaire k over line r's exposure
+(:meth:`vlp_sim.sim.led.LedProfile.row_weights`) and w_amb the ambient light's
+flicker. The bases of a pose are rendered once; each further frame (phases,
+exposures, noise) is a multiply-add.
 
-To be fast at 2048 x 1536, each basis is rendered in two parts: the LED
-*windows* (the LED's image plus a margin) at full resolution and
-``spp_led`` samples, and the rest of the frame, which holds only dim
-reflections, at ``1/background_scale`` resolution, upsampled. All bases and
-the ambient image of a pose use the same sample seeds, so their sum equals
-the all-on render to float rounding.
+Fast path (``windowed=True``). A basis is the sum of two images, each made
+where it is cheap and exact:
 
-:func:`render_reference` is the brute-force check: the frame rendered slice
-by slice in time from the LEDs' instantaneous on/off states.
+- the luminaire's *direct* image, the face as the camera sees it, rasterised
+  ray by ray at full resolution in a window around it (:mod:`vlp_sim.sim.raster`:
+  shape, profile, angular pattern, occluders, lens distortion, per-line poses
+  under motion), then the optics (PSF, defocus, bloom, vignetting,
+  :mod:`vlp_sim.sim.optics`);
+- the *reflections*, rendered by Mitsuba on a reduced pinhole film that covers
+  the whole (distorted, moving) frame, with directly seen emitters hidden, the
+  faces' holes filled from their surroundings, smoothed to remove Monte Carlo
+  noise and interpolated onto the frame's lines at full resolution and its
+  other axis reduced (the *grid*; the last interpolation happens per frame,
+  after the weighted sum). Veiling glare, being smooth, is added on this grid.
+
+There is no seam: the reflections are one smooth image over the whole frame,
+and a direct image is exactly zero outside its face's blur. The ambient basis
+(the ceiling panel and every luminaire out of view at its mean output) is made
+the same way.
+
+Reference path (``windowed=False``): each basis rendered by Mitsuba at full
+resolution with every emitter visible, on a pinhole film that covers the
+distorted frame (resampled onto it), then the optics applied to the whole
+basis image. :func:`render_reference` is the brute-force check: the frame
+rendered slice by slice in time from each luminaire's instantaneous output.
 """
 from __future__ import annotations
 
@@ -31,10 +46,50 @@ import numpy as np
 
 from .. import backend
 from .camera import Camera, Pose
-from .mitsuba_scene import led_to_world, mitsuba_scene_dict, mitsuba_sensor
+from .cull import Visibility, visibility
+from .grid import Grid, lowres_film, remap_to_grid, to_pinhole_full
+from .luminaire import face_area_m2
+from .mitsuba_scene import emitter_radiance, luminaire_to_world, mesh_vertices, mitsuba_scene_dict, mitsuba_sensor, \
+    uses_mesh
+from .optics import apply_psf, gaussian_blur, vignetting_factor
+from .raster import exposure_samples_for, rasterize
 from .scene import Scene
 
-_WINDOW_QUANTUM = 32  # window sizes are rounded up to this so Dr.Jit's kernel cache hits
+
+@dataclass
+class Basis:
+    """The linear image of one luminaire (or of the ambient light) at a pose.
+
+    Attributes
+    ----------
+    slot : int or None
+        The luminaire's index in the scene (None for the ambient basis).
+    smooth : (n_lines, m) float32 array or None
+        Reflections (and glare) on the pose's grid (full resolution along the
+        readout lines' axis, reduced across it).
+    window : (x0, y0, x1, y1) or None
+        Where ``direct`` lies (px, half-open).
+    direct : float32 array or None
+        The face as the camera sees it, through the optics.
+    full : (H, W) float32 array or None
+        Reference path: the whole basis at full resolution.
+    """
+
+    slot: int | None
+    smooth: np.ndarray | None = None
+    window: tuple | None = None
+    direct: np.ndarray | None = None
+    full: np.ndarray | None = None
+
+    def image(self, grid: Grid | None) -> np.ndarray:
+        """The whole basis at full resolution (H, W) (for tests and figures)."""
+        if self.full is not None:
+            return self.full
+        img = grid.upsample(self.smooth)
+        if self.direct is not None:
+            x0, y0, x1, y1 = self.window
+            img[y0:y1, x0:x1] += self.direct
+        return img
 
 
 @dataclass
@@ -44,95 +99,62 @@ class BasisSet:
     Attributes
     ----------
     pose : Pose
-        Camera pose they were rendered at.
+        Camera pose (at the frame's reference time).
     camera : Camera
         Camera they were rendered with.
-    ambient : (H, W) float32 array
-        Every LED off (scene units of radiance).
-    bases : dict[int, (H, W) float32 array]
-        LED-ID -> that LED alone, fully on.
+    ambient_basis : Basis
+        The ambient light and the luminaires out of view (at their mean output).
+    slot_bases : dict[int, Basis]
+        Slot -> basis of each luminaire in view.
     windows : list of (x0, y0, x1, y1)
-        Full-resolution windows (px, half-open).
+        Windows of the direct images (px, half-open).
     seed : int
         Mitsuba sample seed.
     leds : tuple of Led
-        The LEDs as rendered (IDs, drives and true positions).
+        The luminaires as rendered (IDs, drives, true positions), slot by slot.
+    vis : list of Visibility
+        Per slot.
+    grid : Grid or None
+        Geometry of the reduced grid (fast path).
+    exposure_s : float
+        Exposure the motion-dependent parts were made for.
     """
 
     pose: Pose
     camera: Camera
-    ambient: np.ndarray
-    bases: dict
+    ambient_basis: Basis
+    slot_bases: dict
     windows: list = field(default_factory=list)
     seed: int = 0
     leds: tuple = ()
+    vis: list = field(default_factory=list)
+    grid: Grid | None = None
+    exposure_s: float = 0.0
+    lowres: dict = field(default_factory=dict)
+    flicker: object = None
+
+    @property
+    def ambient(self) -> np.ndarray:
+        """The ambient basis at full resolution (H, W)."""
+        return self.ambient_basis.image(self.grid)
+
+    @property
+    def bases(self) -> dict:
+        """LED-ID -> full-resolution basis of each luminaire in view (where IDs are unique)."""
+        return {self.leds[k].id: b.image(self.grid) for k, b in self.slot_bases.items()}
 
 
-def led_outline(led, n: int = 72) -> np.ndarray:
-    """Points (m) on the rim of a horizontal LED disc, (n, 3)."""
-    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
-    r = led.radius_m
-    return np.asarray(led.position_m) + np.stack([r * np.cos(a), r * np.sin(a), np.zeros_like(a)], axis=1)
-
-
-def led_image_bbox(camera: Camera, pose: Pose, led) -> tuple | None:
-    """Bounding box ``[u0, v0, u1, v1]`` (px) of an LED's image, or None when behind the camera."""
-    rim = led_outline(led)
-    zc = camera.to_camera(rim, pose)[:, 2]
-    if np.any(zc <= 1e-6):
-        return None
-    uv = camera.project(rim, pose)
-    return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
-
-
-def _windows(scene: Scene, camera: Camera, pose: Pose, leds=None) -> tuple:
-    """Full-resolution windows (x0, y0, x1, y1) and, for each, the LED slots it holds."""
-    W, H = camera.width, camera.height
-    wins = []
-    owners = []
-    for slot, led in enumerate(leds or scene.leds):
-        bb = led_image_bbox(camera, pose, led)
-        if bb is None:
-            continue
-        u0, v0, u1, v1 = bb
-        m = scene.render.window_margin_px + 0.25 * max(u1 - u0, v1 - v0)
-        x0, y0 = math.floor(u0 - m), math.floor(v0 - m)
-        x1, y1 = math.ceil(u1 + m) + 1, math.ceil(v1 + m) + 1
-        # Round the size up so that windows of similar size share one compiled kernel.
-        w = _WINDOW_QUANTUM * math.ceil((x1 - x0) / _WINDOW_QUANTUM)
-        h = _WINDOW_QUANTUM * math.ceil((y1 - y0) / _WINDOW_QUANTUM)
-        cxw, cyw = (x0 + x1) // 2, (y0 + y1) // 2
-        x0, y0 = cxw - w // 2, cyw - h // 2
-        x1, y1 = x0 + w, y0 + h
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
-        if x1 > x0 and y1 > y0:
-            wins.append([x0, y0, x1, y1])
-            owners.append({slot})
-    # Merge overlapping windows so no pixel is rendered twice.
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(wins)):
-            for j in range(i + 1, len(wins)):
-                a, b = wins[i], wins[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    wins[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
-                    owners[i] |= owners[j]
-                    del wins[j], owners[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return [tuple(w) for w in wins], owners
+def _state_key(on: dict, ambient: float) -> tuple:
+    return tuple(sorted((k, round(float(v), 12)) for k, v in on.items() if v)), round(float(ambient), 12)
 
 
 class Renderer:
-    """Renders basis images of a scene with Mitsuba.
+    """Renders basis images of a scene with Mitsuba and the face rasteriser.
 
     Parameters
     ----------
     scene : Scene
-        The rig.
+        The scene.
     variant : str, optional
         Mitsuba variant (default: the scene's preference, with fallback).
     """
@@ -143,232 +165,478 @@ class Renderer:
         import mitsuba as mi
 
         self._mi = mi
-        self.mi_scene = mi.load_dict(mitsuba_scene_dict(scene), optimize=False)
-        self.params = mi.traverse(self.mi_scene)
-        # Emitters are addressed by slot (their order in the scene file), so a pose may
-        # give the same luminaires other IDs, drives or surveyed positions.
-        self._emitter_keys = [f"led_{led.id}.emitter.radiance.value" for led in scene.leds]
-        self._shape_keys = [f"led_{led.id}.to_world" for led in scene.leds]
-        self._positions = [tuple(led.position_m) for led in scene.leds]
-        self._ambient_key = "ceiling.emitter.radiance.value" if scene.ambient_radiance > 0 else None
-        self._state = None
-        self._current_windows, self._current_owners, self._lit_slots = [], [], set()
+        # Two scenes: with the ceiling's ambient emitter (for the ambient basis and
+        # reference renders) and without (hide_emitters would end every camera path
+        # on an emitting ceiling, and a luminaire's reflections there with it).
+        self._scenes = {True: mi.load_dict(mitsuba_scene_dict(scene, True), optimize=False)}
+        self._scenes[False] = (mi.load_dict(mitsuba_scene_dict(scene, False), optimize=False)
+                               if scene.ambient_radiance > 0 else self._scenes[True])
+        # In a dark room both are one scene (key True).
+        self._alias = {True: True, False: False if scene.ambient_radiance > 0 else True}
+        self._params = {k: mi.traverse(s) for k, s in self._scenes.items() if self._alias[k] == k}
+        self._integrators = {
+            hide: mi.load_dict({"type": "path", "max_depth": scene.render.max_depth, "hide_emitters": hide})
+            for hide in (False, True)}
+        self._positions = [tuple(float(x) for x in led.position_m) for led in scene.leds]
+        # As loaded, every emitter is on; the first switch writes them all.
+        self._state = {True: None, False: None}
+        self._on = {True: {}, False: {}}
+        self.face_areas = [face_area_m2(led.luminaire, *led.half_sizes_m) for led in scene.leds]
+        self.emitter_radiance = [emitter_radiance(led) for led in scene.leds]
 
     # -- emitter switching ----------------------------------------------------------
     def _place(self, leds) -> None:
-        """Move the LED discs to ``leds``' positions (e.g. a survey error)."""
-        changed = False
+        """Move the luminaires to ``leds``' positions (e.g. a survey error)."""
+        T = self._mi.ScalarTransform4f
+        import drjit as dr
+
+        changed = set()
         for i, led in enumerate(leds):
             pos = tuple(float(x) for x in led.position_m)
             if pos != self._positions[i]:
-                self.params[self._shape_keys[i]] = self._mi.ScalarTransform4f(led_to_world(pos, led.radius_m))
+                for key, params in self._params.items():
+                    if uses_mesh(led):
+                        params[f"lum_{i}.vertex_positions"] = dr.ravel(
+                            self._mi.Point3f(mesh_vertices(led).T.astype(np.float32)))
+                    else:
+                        params[f"lum_{i}.to_world"] = T(luminaire_to_world(led))
+                    changed.add(key)
                 self._positions[i] = pos
-                changed = True
-        if changed:
-            self.params.update()
-            self._state = None
+        for key in changed:
+            self._params[key].update()
+            self._state[key] = None
 
-    def _set_state(self, on: dict, ambient: bool) -> None:
-        """``on``: slot index -> power in [0, 1]."""
-        state = (tuple(sorted(on.items())), ambient)
-        if state == self._state:
+    def _switch(self, key: bool, on: dict, ambient: float, uniform: bool = False) -> None:
+        """Set scene ``key``'s emitters: ``on`` maps slot -> power (0-1); ``ambient`` the ceiling's power.
+
+        Emitter sampling follows power, so luminaires that are off cost no samples
+        (in a hall, all but a few); something must then be on (Mitsuba refuses a
+        scene whose emitters all have zero sampling weight), and the callers skip
+        renders of nothing. With ``uniform`` every emitter keeps weight 1 whatever
+        its power: the same seed then traces the same paths in every state, so
+        renders of single emitters add up to the render of all of them to float
+        rounding (the reference path).
+        """
+        key = self._alias[key]
+        state = (_state_key(on, ambient), uniform)
+        if state == self._state[key]:
             return
-        for i, led in enumerate(self.scene.leds):
-            self.params[self._emitter_keys[i]] = float(led.radiance * on.get(i, 0.0))
-        if self._ambient_key:
-            self.params[self._ambient_key] = float(self.scene.ambient_radiance if ambient else 0.0)
-        self.params.update()
-        self._state = state
+        params = self._params[key]
+        prev = self._on[key]
+        first = self._state[key] is None or self._state[key][1] != uniform
+        for slot in (range(len(self.scene.leds)) if first else set(prev) | set(on)):
+            p = float(on.get(slot, 0.0))
+            if not first and p == prev.get(slot, 0.0):
+                continue
+            params[f"lum_{slot}.emitter.radiance.value"] = self.emitter_radiance[slot] * p
+            params[f"lum_{slot}.emitter.sampling_weight"] = (
+                1.0 if uniform else self.emitter_radiance[slot] * self.face_areas[slot] * p)
+        if key and self.scene.ambient_radiance > 0:
+            r = self.scene.room
+            params["ceiling.emitter.radiance.value"] = self.scene.ambient_radiance * ambient
+            params["ceiling.emitter.sampling_weight"] = (
+                1.0 if uniform else self.scene.ambient_radiance * ambient * 4 * r.half_x * r.half_y)
+        params.update()
+        self._on[key] = {k: float(v) for k, v in on.items() if v}
+        self._state[key] = state
 
-    def _render(self, sensor, spp: int, seed: int) -> np.ndarray:
-        img = self._mi.render(self.mi_scene, sensor=sensor, spp=int(spp), seed=int(seed))
+    def _render(self, key: bool, hide: bool, sensor, spp: int, seed: int) -> np.ndarray:
+        img = self._mi.render(self._scenes[self._alias[key]], sensor=sensor, integrator=self._integrators[hide], spp=int(spp),
+                              seed=int(seed))
         a = np.array(img, dtype=np.float32)
         if a.ndim == 3:
             a = a.mean(axis=2) if a.shape[2] > 1 else a[:, :, 0]
         return a
 
-    def _render_pinhole(self, camera: Camera, pose: Pose, seed: int, windowed: bool, spp: int | None) -> tuple:
-        """One full-frame linear image of the current emitter state (pinhole optics).
-
-        A window gets ``spp_led`` samples when it holds an LED that is on; elsewhere it
-        only sees that LED's dim reflections, which ``spp_background`` samples resolve.
-        """
-        rs = self.scene.render
-        W, H = camera.width, camera.height
-        if not windowed:
-            sensor = mitsuba_sensor(camera, pose)
-            return self._render(sensor, spp or rs.spp_led, seed), []
-        s = rs.background_scale
-        if s > 1 and (W // s) >= 4 and (H // s) >= 4:
-            small = self._render(mitsuba_sensor(camera, pose, scale=s), spp or rs.spp_background, seed)
-            full = cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
-        else:
-            full = self._render(mitsuba_sensor(camera, pose), spp or rs.spp_background, seed)
-        wins = self._current_windows
-        lit = self._lit_slots
-        for i, (x0, y0, x1, y1) in enumerate(wins):
-            crop = (x0, y0, x1 - x0, y1 - y0)
-            n = spp or (rs.spp_led if self._current_owners[i] & lit else rs.spp_background)
-            full[y0:y1, x0:x1] = self._render(mitsuba_sensor(camera, pose, crop=crop), n, seed + 7919 * (i + 1))
-        return full, wins
-
+    # -- public API -------------------------------------------------------------------
     def render_bases(self, pose: Pose, seed: int = 0, camera: Camera | None = None,
-                     windowed: bool = True, spp: int | None = None, leds: tuple | None = None) -> BasisSet:
-        """Render the ambient image and one basis per LED at ``pose``.
+                     windowed: bool = True, spp: int | None = None, leds: tuple | None = None,
+                     exposure_s: float | None = None) -> BasisSet:
+        """Render the ambient basis and one basis per luminaire in view at ``pose``.
 
         Parameters
         ----------
         pose : Pose
-            Camera pose.
+            Camera pose (at the frame's reference time under motion).
         seed : int
             Mitsuba sample seed (the same for every basis, which keeps the sum of
             the bases equal to the all-on render).
         camera : Camera, optional
             Override of the scene's camera (e.g. a perturbed one).
         windowed : bool
-            Render LED windows at full resolution and the rest reduced (fast), or
-            the whole frame at full resolution and ``spp`` (reference quality).
+            Fast path (rasterised faces, reduced reflections) or reference path
+            (every basis rendered whole by Mitsuba at full resolution).
         spp : int, optional
             Override of the samples per pixel.
         leds : tuple of Led, optional
-            The scene's LEDs, slot by slot, with other IDs, drives or positions.
+            The scene's luminaires, slot by slot, with other IDs, drives or positions.
+        exposure_s : float, optional
+            Exposure (s) that motion during the exposure is rendered for (default the camera's).
         """
         camera = camera or self.scene.camera
         leds = tuple(leds) if leds is not None else self.scene.leds
         if len(leds) != len(self.scene.leds):
             raise ValueError("leds must give one entry per LED of the scene")
         self._place(leds)
-        self._current_windows, self._current_owners = _windows(self.scene, camera, pose, leds) if windowed \
-            else ([], [])
-        ambient = None
-        if self._ambient_key:
-            self._set_state({}, True)
-            self._lit_slots = set()
-            ambient, _ = self._render_distorted(camera, pose, seed, windowed, spp)
+        T = camera.exposure_s if exposure_s is None else float(exposure_s)
+        vis = visibility(self.scene, leds, camera, pose, T)
+        in_view = [k for k, v in enumerate(vis) if v.in_view]
+        static = {k: leds[k].profile.mean_output(leds[k].luminaire.response) for k in range(len(leds))
+                  if not vis[k].in_view}
+        if not windowed:
+            # The reference is exact: every luminaire gets a basis, seen or not.
+            return self._reference_bases(pose, seed, camera, spp, leds, vis, list(range(len(leds))), {}, T)
+        rs = self.scene.render
+        s = rs.background_scale
+        film, grid = lowres_film(camera, pose, s, T)
+        sensor = mitsuba_sensor(film, pose)
+        n_spp = spp or rs.spp_background
+        lowres = {}
+        # The faces in view are holes in the reflections (hidden or switched off): fill them.
+        cover = np.zeros((film.height, film.width), np.float32)
+        still = film.replace(motion=camera.motion.__class__())
+        for k in in_view:
+            cover += rasterize(leds[k], still, pose, (0, 0, film.width, film.height), supersample=4,
+                               occluders=self.scene.occluders, coverage_only=True)
+        np.minimum(cover, 1.0, out=cover)
+        if self.scene.ambient_radiance > 0 or static:
+            self._switch(True, static, 1.0)
+            lowres[None] = _fill_holes(self._render(True, False, sensor, n_spp, seed), cover)
+        for k in in_view:
+            self._switch(False, {k: 1.0}, 0.0)
+            lowres[k] = _fill_holes(self._render(False, True, sensor, n_spp, seed), cover)
+        grid.plane_z = float(np.median([led.position_m[2] for led in leds]))
+        b = BasisSet(pose, camera, Basis(None), {}, [], seed, leds, vis, grid, T, lowres, self.scene.ambient.flicker)
+        self.assemble(b, T)
+        return b
+
+    def assemble(self, b: BasisSet, exposure_s: float) -> None:
+        """(Re)build ``b``'s grid images and direct windows for ``exposure_s`` (motion depends on it)."""
+        camera, pose, leds, vis = b.camera, b.pose, b.leds, b.vis
+        rs = self.scene.render
+        grid = b.grid
+        sigma_lr = rs.background_smooth_px / rs.background_scale
+        vig_grid = grid.vignetting(camera)
+        maps = grid.maps(camera, pose, exposure_s)
+
+        def smooth_of(key):
+            lr = b.lowres.get(key)
+            if lr is None:
+                return np.zeros(grid.shape, np.float32)
+            if sigma_lr > 0:
+                lr = cv2.GaussianBlur(lr, (0, 0), sigma_lr, borderType=cv2.BORDER_REPLICATE)
+            g = remap_to_grid(lr, maps)
+            if vig_grid is not None:
+                g *= vig_grid
+            return g
+
+        b.ambient_basis = Basis(None, smooth_of(None))
+        b.slot_bases = {}
+        b.windows = []
+        optics = camera.optics
+        for k, v in enumerate(vis):
+            if not v.in_view:
+                continue
+            basis = Basis(k, smooth_of(k))
+            if v.window is not None:
+                led = leds[k]
+                depth = float(camera.to_camera(led.position_m[None], pose)[0, 2])
+                n_t = exposure_samples_for(camera, depth, exposure_s)
+                img = rasterize(led, camera, pose, v.window, supersample=rs.supersample,
+                                occluders=self.scene.occluders, exposure_s=exposure_s, exposure_samples=n_t,
+                                face_box=v.bbox)
+                if not optics.ideal:
+                    img = apply_psf(img, optics, v.defocus_px)
+                    if optics.has_vignetting:
+                        img *= grid.window_vignetting(camera, v.window)
+                    if optics.glare_fraction > 0:
+                        basis.smooth += grid.glare(img, v.window, optics)
+                        img *= np.float32(1.0 - optics.glare_fraction)
+                basis.window, basis.direct = v.window, img
+                b.windows.append(v.window)
+            b.slot_bases[k] = basis
+        b.exposure_s = exposure_s
+
+    def _reference_bases(self, pose, seed, camera, spp, leds, vis, in_view, static, T) -> BasisSet:
+        n = spp or self.scene.render.spp_led
+        amb = None
+        if self.scene.ambient_radiance > 0 or static:
+            amb = self.render_state(pose, {}, 1.0, seed, camera, spp=n, static=static)
         bases = {}
-        for i, led in enumerate(leds):
-            self._set_state({i: 1.0}, False)
-            self._lit_slots = {i}
-            bases[led.id], _ = self._render_distorted(camera, pose, seed, windowed, spp)
-        if ambient is None:
-            ambient = np.zeros((camera.height, camera.width), np.float32)
-        return BasisSet(pose, camera, ambient, bases, list(self._current_windows), seed, leds)
+        for k in in_view:
+            bases[k] = Basis(k, full=self.render_state(pose, {k: 1.0}, 0.0, seed, camera, spp=n, slots=True))
+        if amb is None:
+            amb = np.zeros((camera.height, camera.width), np.float32)
+        windows = [v.window for v in vis if v.in_view and v.window is not None]
+        return BasisSet(pose, camera, Basis(None, full=amb), bases, windows, seed, leds, vis, None, T, {},
+                        self.scene.ambient.flicker)
 
-    def render_state(self, pose: Pose, on: dict, ambient: bool = True, seed: int = 0,
-                     camera: Camera | None = None, windowed: bool = True, spp: int | None = None) -> np.ndarray:
-        """Render a global-shutter image with each LED at power ``on[id]`` in [0, 1]."""
+    def render_state(self, pose: Pose, on: dict, ambient: float = 1.0, seed: int = 0,
+                     camera: Camera | None = None, windowed: bool = False, spp: int | None = None,
+                     slots: bool = False, static: dict | None = None) -> np.ndarray:
+        """A global-shutter image at full resolution, rendered whole by Mitsuba, through the optics.
+
+        Parameters
+        ----------
+        pose : Pose
+            Camera pose.
+        on : dict
+            LED-ID (or slot, with ``slots``) -> power in [0, 1].
+        ambient : float or bool
+            Power of the ambient ceiling light (0-1).
+        seed : int
+            Sample seed.
+        camera : Camera, optional
+            Override of the scene's camera.
+        windowed : bool
+            Ignored (kept for compatibility): the image is always rendered whole.
+        spp : int, optional
+            Samples per pixel (default ``spp_led``).
+        slots : bool
+            ``on`` is keyed by slot rather than LED-ID.
+        static : dict, optional
+            Slot -> power of further luminaires.
+        """
         camera = camera or self.scene.camera
-        self._place(self.scene.leds)
-        self._current_windows, self._current_owners = _windows(self.scene, camera, pose) if windowed else ([], [])
-        slot = {led.id: i for i, led in enumerate(self.scene.leds)}
-        self._set_state({slot[k]: p for k, p in on.items()}, ambient and self._ambient_key is not None)
-        self._lit_slots = {slot[k] for k, p in on.items() if p > 0}
-        img, _ = self._render_distorted(camera, pose, seed, windowed, spp)
+        leds = self.scene.leds
+        if slots:
+            power = dict(on)
+        else:
+            power = {}
+            for k, led in enumerate(leds):
+                if led.id in on:
+                    power[k] = float(on[led.id])
+        power.update(static or {})
+        amb = float(ambient)
+        if not any(power.values()) and amb == 0:
+            return np.zeros((camera.height, camera.width), np.float32)
+        self._switch(True, power, amb, uniform=True)
+        pin = to_pinhole_full(camera)
+        img = self._render(True, False, mitsuba_sensor(pin.film, pose), spp or self.scene.render.spp_led, seed)
+        img = pin.resample(img)
+        return apply_full_optics(img, camera, pose, leds, power)
+
+
+def apply_full_optics(img: np.ndarray, camera: Camera, pose: Pose, leds, power: dict) -> np.ndarray:
+    """The optics on a whole image (reference path): PSF and defocus, bloom, glare, vignetting."""
+    o = camera.optics
+    if o.ideal:
         return img
-
-    def _render_distorted(self, camera: Camera, pose: Pose, seed: int, windowed: bool, spp) -> tuple:
-        if not camera.has_distortion:
-            return self._render_pinhole(camera, pose, seed, windowed, spp)
-        # Render the undistorted (pinhole) image, then resample it onto the distorted
-        # pixel grid: each output pixel looks up where its ray lands on the pinhole image.
-        pin = camera.replace(dist=np.zeros(5))
-        wins_d = self._current_windows
-        if windowed:
-            # Windows are chosen in distorted coordinates; render the pinhole windows
-            # that cover them.
-            pin_wins = []
-            for (x0, y0, x1, y1) in wins_d:
-                corners = np.array([[x, y] for x in np.linspace(x0, x1, 9) for y in np.linspace(y0, y1, 9)])
-                q = camera.normalized(corners)
-                u = q[:, 0] * pin.fx + pin.cx
-                v = q[:, 1] * pin.fy + pin.cy
-                pin_wins.append((max(0, math.floor(u.min()) - 2), max(0, math.floor(v.min()) - 2),
-                                 min(pin.width, math.ceil(u.max()) + 3), min(pin.height, math.ceil(v.max()) + 3)))
-            self._current_windows = pin_wins
-        img, _ = self._render_pinhole(pin, pose, seed, windowed, spp)
-        self._current_windows = wins_d
-        mapx, mapy = _distortion_maps(camera)
-        out = cv2.remap(img, mapx, mapy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return out, wins_d
+    on = [k for k, p in power.items() if p]
+    d_px = 0.0
+    if on:
+        depths = [float(camera.to_camera(leds[k].position_m[None], pose)[0, 2]) for k in on]
+        d_px = o.defocus_diameter_px(float(np.mean(depths)), camera.focal_length_m, camera.fx)
+    out = apply_psf(img, o, d_px)
+    if o.glare_fraction > 0:
+        out = (1.0 - o.glare_fraction) * out + o.glare_fraction * gaussian_blur(out, o.glare_sigma_px)
+    if o.has_vignetting:
+        uu, vv = np.meshgrid(np.arange(camera.width, dtype=float), np.arange(camera.height, dtype=float))
+        q = camera.normalized(np.stack([uu.ravel(), vv.ravel()], 1))
+        out = out * vignetting_factor(o, (q * q).sum(1)).reshape(out.shape).astype(np.float32)
+    return out.astype(np.float32)
 
 
-_MAP_CACHE: dict = {}
+def _fill_holes(img: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """Fill the reduced render where luminaire faces cover it with the surrounding reflections.
 
-
-def _distortion_maps(camera: Camera) -> tuple:
-    key = (camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, tuple(camera.dist))
-    if key not in _MAP_CACHE:
-        uu, vv = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
-        q = camera.normalized(np.stack([uu.ravel(), vv.ravel()], axis=1))
-        mapx = (q[:, 0] * camera.fx + camera.cx).reshape(uu.shape).astype(np.float32)
-        mapy = (q[:, 1] * camera.fy + camera.cy).reshape(uu.shape).astype(np.float32)
-        _MAP_CACHE.clear()
-        _MAP_CACHE[key] = (mapx, mapy)
-    return _MAP_CACHE[key]
+    A pixel partly covered (share ``c`` < 0.5) keeps its value divided by ``1 - c``;
+    more covered ones take the normalised Gaussian average of the uncovered
+    pixels around them, at the smallest scale (1, 2, 4, ... px) that reaches enough of them.
+    """
+    if not cover.any():
+        return img
+    out = img.copy()
+    part = (cover > 0) & (cover < 0.5)
+    out[part] /= (1.0 - cover[part])
+    hole = cover >= 0.5
+    if not hole.any():
+        return out
+    valid = (~hole).astype(np.float32)
+    known = out * valid
+    todo = hole.copy()
+    sigma = 1.0
+    while todo.any() and sigma < 4 * max(img.shape):
+        num = cv2.GaussianBlur(known, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        den = cv2.GaussianBlur(valid, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        ok = todo & (den > 0.2)
+        out[ok] = num[ok] / den[ok]
+        todo &= ~ok
+        sigma *= 2.0
+    return out
 
 
 # -- compositing -----------------------------------------------------------------
 
-def line_weights(leds, camera: Camera, phases: dict) -> dict:
-    """Per-line on-fractions ``w_k`` of each LED, LED-ID -> (n_lines,) array."""
+def slot_phases(leds, phases) -> np.ndarray:
+    """Per-slot PWM phases (s) from a dict LED-ID -> phase (every luminaire of that ID) or a per-slot sequence."""
+    if phases is None:
+        return np.zeros(len(leds))
+    if isinstance(phases, dict):
+        return np.array([float(phases.get(led.id, 0.0)) for led in leds])
+    p = np.asarray(phases, float)
+    if p.shape != (len(leds),):
+        raise ValueError(f"expected {len(leds)} per-slot phases, got shape {p.shape}")
+    return p
+
+
+def line_weights(leds, camera: Camera, phases, exposure_s: float | None = None, slots=None) -> dict:
+    """Per-line output ``w_k`` of each luminaire, slot -> (n_lines,) array."""
     t0 = camera.line_start_times()
-    return {led.id: led.profile.row_weights(t0, camera.exposure_s, phases.get(led.id, 0.0)) for led in leds}
+    T = camera.exposure_s if exposure_s is None else exposure_s
+    ph = slot_phases(leds, phases)
+    slots = range(len(leds)) if slots is None else slots
+    return {k: leds[k].profile.row_weights(t0, T, ph[k], leds[k].luminaire.response) for k in slots}
 
 
-def composite(bases: BasisSet, phases: dict, out: np.ndarray | None = None) -> np.ndarray:
-    """The rolling-shutter frame (linear radiance) from a pose's bases.
+def composite(bases: BasisSet, phases, out: np.ndarray | None = None, exposure_s: float | None = None,
+              ambient_phase_s: float = 0.0, gains: dict | None = None, ambient_gain=None, cfa=None) -> np.ndarray:
+    """The rolling-shutter frame (linear radiance at each pixel's channel) from a pose's bases.
 
     Parameters
     ----------
     bases : BasisSet
-        The pose's ambient and per-LED images (and the LEDs' drives).
-    phases : dict
-        LED-ID -> PWM phase (s).
+        The pose's bases (and the luminaires' drives).
+    phases : dict or sequence
+        LED-ID -> PWM phase (s), or one phase per slot.
     out : array, optional
         Buffer to write into.
+    exposure_s : float, optional
+        Exposure (s) of the line weights (default the camera's).
+    ambient_phase_s : float
+        Phase (s) of the ambient light's flicker.
+    gains : dict, optional
+        Slot -> channel gains: a number (grey) or (R, G, B) (colour, with ``cfa``).
+        Default 1 (the scene's grey units).
+    ambient_gain : float or (3,), optional
+        Channel gains of the ambient basis.
+    cfa : (2, 2) int array, optional
+        CFA tile (channel index per site) for a colour sensor.
 
     Returns
     -------
     (H, W) float32 array
     """
     cam = bases.camera
-    weights = line_weights(bases.leds, cam, phases)
+    T = cam.exposure_s if exposure_s is None else exposure_s
+    weights = line_weights(bases.leds, cam, phases, T, bases.slot_bases.keys())
+    n_lines = cam.n_lines
+    flick = bases.ambient_basis
+    w_amb = (bases.flicker.row_weights(cam.line_start_times(), T, ambient_phase_s) if bases.flicker is not None
+             else np.ones(n_lines))
+    axis = 0 if cam.rolling_axis == "rows" else 1
+    chans = [None] if cfa is None else [0, 1, 2]
+
+    def gain(g, c):
+        if g is None:
+            return 1.0
+        if c is None:
+            return float(np.mean(g)) if np.ndim(g) else float(g)
+        return float(np.asarray(g, float).reshape(-1)[c]) if np.ndim(g) else float(g)
+
+    terms = [(flick, w_amb, ambient_gain)] + [(b, weights[k], (gains or {}).get(k)) for k, b in
+                                              bases.slot_bases.items()]
+    H, W = cam.height, cam.width
     if out is None:
-        out = np.empty_like(bases.ambient)
-    np.copyto(out, bases.ambient)
-    for led_id, basis in bases.bases.items():
-        w = weights[led_id].astype(np.float32)
-        w = w[:, None] if cam.rolling_axis == "rows" else w[None, :]
-        out += w * basis
+        out = np.empty((H, W), np.float32)
+    if bases.grid is None:
+        # Reference path: whole images.
+        out[:] = 0.0
+        for c in chans:
+            acc = np.zeros((H, W), np.float32)
+            for b, w, g in terms:
+                ww = (w * gain(g, c)).astype(np.float32)
+                acc += (ww[:, None] if axis == 0 else ww[None, :]) * b.full
+            _put_channel(out, acc, c, cfa)
+        return out
+    grid = bases.grid
+    for c in chans:
+        acc = None
+        for b, w, g in terms:
+            if b.smooth is None:
+                continue
+            ww = (w * gain(g, c)).astype(np.float32)
+            term = (ww[:, None] if axis == 0 else ww[None, :]) * b.smooth
+            if acc is None:
+                acc = term
+            else:
+                acc += term
+        if acc is None:
+            acc = np.zeros(grid.shape, np.float32)
+        if c is None:
+            cv2.resize(acc, (W, H), dst=out, interpolation=cv2.INTER_LINEAR)
+        else:
+            _put_channel(out, grid.upsample(acc), c, cfa)
+    for k, b in bases.slot_bases.items():
+        if b.direct is None:
+            continue
+        x0, y0, x1, y1 = b.window
+        w = weights[k]
+        g = (gains or {}).get(k)
+        d = b.direct
+        if cfa is None:
+            ww = (w[y0:y1] if axis == 0 else w[x0:x1]).astype(np.float32) * np.float32(gain(g, None))
+            out[y0:y1, x0:x1] += (ww[:, None] if axis == 0 else ww[None, :]) * d
+        else:
+            sg = _window_site_gains(cfa, b.window, g)
+            ww = (w[y0:y1] if axis == 0 else w[x0:x1]).astype(np.float32)
+            out[y0:y1, x0:x1] += (ww[:, None] if axis == 0 else ww[None, :]) * d * sg
     return out
 
 
-def render_reference(renderer: Renderer, pose: Pose, phases: dict, slices_per_exposure: int = 40,
-                     seed: int = 0, spp: int | None = None) -> np.ndarray:
+def _window_site_gains(cfa: np.ndarray, window: tuple, g) -> np.ndarray:
+    """Per-pixel channel gain of a window: ``g[channel of the pixel's CFA site]``."""
+    x0, y0, x1, y1 = window
+    gg = np.ones(3) * (g if np.ndim(g) == 0 else 1.0) if (g is None or np.ndim(g) == 0) else np.asarray(g, float)
+    t = gg[cfa].astype(np.float32)
+    t = np.roll(np.roll(t, -(y0 % 2), axis=0), -(x0 % 2), axis=1)
+    h, w = y1 - y0, x1 - x0
+    return np.tile(t, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+
+
+def _put_channel(out: np.ndarray, img: np.ndarray, c, cfa) -> None:
+    if c is None:
+        out[:] = img
+        return
+    for dy in (0, 1):
+        for dx in (0, 1):
+            if cfa[dy, dx] == c:
+                out[dy::2, dx::2] = img[dy::2, dx::2]
+
+
+def render_reference(renderer: Renderer, pose: Pose, phases, slices_per_exposure: int = 40,
+                     seed: int = 0, spp: int | None = None, ambient_phase_s: float = 0.0) -> np.ndarray:
     """Brute-force rolling-shutter frame, rendered time slice by time slice.
 
     Time runs from the first line's exposure start to the last line's end in
     steps ``dt = T_exp / slices_per_exposure``. At each slice's midpoint every
-    LED is set on or off from its drive, the whole (small) frame is rendered with
-    Mitsuba, and each line whose exposure contains the slice accumulates
-    ``dt / T_exp`` of it. The midpoint rule misplaces each on/off edge by at most
-    ``dt / 2``, so a line's LED weight is off by at most ``n_edges * dt / (2 T_exp)``.
+    luminaire is set to its instantaneous output (its drive through its rise and
+    fall response), the ambient light to its flicker, the camera to its pose at
+    that instant (under motion); the whole (small) frame is rendered with Mitsuba
+    and passed through the optics, and each line whose exposure contains the
+    slice accumulates ``dt / T_exp`` of it. The midpoint rule misplaces each
+    on/off edge by at most ``dt / 2``, so a line's weight is off by at most
+    ``n_edges * dt / (2 T_exp)``.
 
     Parameters
     ----------
     renderer : Renderer
         For a small camera (each slice is a full render).
     pose : Pose
-        Camera pose.
-    phases : dict
-        LED-ID -> PWM phase (s).
+        Camera pose (at the reference time).
+    phases : dict or sequence
+        LED-ID -> PWM phase (s), or one per slot.
     slices_per_exposure : int
         Time resolution.
     seed : int
         Sample seed (the same for every slice).
     spp : int, optional
         Samples per pixel.
+    ambient_phase_s : float
+        Phase of the ambient light's flicker (s).
     """
+    from .cull import pose_from_matrix
+
     scene = renderer.scene
     cam = scene.camera
     dt = cam.exposure_s / slices_per_exposure
@@ -376,21 +644,35 @@ def render_reference(renderer: Renderer, pose: Pose, phases: dict, slices_per_ex
     t_begin, t_end = t_lines[0], t_lines[-1] + cam.exposure_s
     n_slices = int(round((t_end - t_begin) / dt))
     out = np.zeros((cam.height, cam.width), np.float64)
+    ph = slot_phases(scene.leds, phases)
+    flicker = scene.ambient.flicker
+    moving = not cam.motion.still
+    t_ref = cam.reference_time_s
     cache = {}
     for j in range(n_slices):
         t = t_begin + (j + 0.5) * dt
         lines = np.nonzero((t_lines <= t) & (t < t_lines + cam.exposure_s))[0]
         if lines.size == 0:
             continue
-        on = {led.id: float(led.profile.state(t, phases.get(led.id, 0.0))) for led in scene.leds}
-        key = tuple(sorted(on.items()))
+        on = {k: float(led.profile.output(np.array([t]), ph[k], led.luminaire.response)[0])
+              for k, led in enumerate(scene.leds)}
+        amb = float(flicker.output(np.array([t]), ambient_phase_s)[0]) if flicker else 1.0
+        p = pose
+        if moving:
+            C, R = cam.motion.poses(pose.position_m, pose.R_world_from_camera, np.array([t - t_ref]))
+            p = pose_from_matrix(C[0], R[0])
+        key = (_state_key(on, amb), j if moving else 0)
         if key not in cache:
             # The scene is identical for identical states and the seed is fixed, so a
             # repeated state would render the same image: keep it rather than re-render.
-            cache[key] = renderer.render_state(pose, on, ambient=True, seed=seed, windowed=False, spp=spp)
+            cache[key] = renderer.render_state(p, on, amb, seed=seed, spp=spp, slots=True)
         img = cache[key]
         if cam.rolling_axis == "rows":
             out[lines, :] += img[lines, :] * (dt / cam.exposure_s)
         else:
             out[:, lines] += img[:, lines] * (dt / cam.exposure_s)
     return out.astype(np.float32)
+
+
+__all__ = ["Basis", "BasisSet", "Renderer", "composite", "line_weights", "slot_phases", "render_reference",
+           "apply_full_optics", "Visibility"]

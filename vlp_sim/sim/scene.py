@@ -1,7 +1,10 @@
 """Scenes: the room, its luminaires and the camera, loaded and validated from TOML.
 
 A scene file (``scenes/*.toml``, format in ``docs/config_reference.md``) names
-a codebook of LED drives, a room, its luminaires, the camera and its sensor.
+a codebook of LED drives, a room, its luminaires (listed one by one in
+``[[leds]]`` or laid out on ``[[led_grid]]`` grids, each of a
+``[luminaires.NAME]`` type), occluders (``[[occluders]]``: pillars, beams), the
+ambient light, the camera (with its ``optics`` and ``motion``) and its sensor.
 The section parsers here (:func:`parse_camera`, :func:`parse_render`,
 :func:`parse_room`, and :func:`vlp_sim.sim.sensor.load_sensor`) are the only
 readers of those tables: dataset and experiment overrides go through them too,
@@ -10,6 +13,7 @@ Mitsuba side lives in :mod:`vlp_sim.sim.mitsuba_scene`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -18,26 +22,34 @@ import numpy as np
 from ..config import Section, load_toml
 from ..errors import VlpSimError
 from .camera import Camera, Pose
-from .led import Codebook, LedProfile, check_resolvable, load_codebook
+from .led import Codebook, Flicker, LedProfile, check_resolvable, load_codebook
+from .luminaire import LUMINAIRE_KEYS, Luminaire, half_sizes, outline_world, parse_luminaire
+from .motion import Motion, parse_motion
+from .optics import Optics, parse_optics
 from .sensor import SensorParams, load_sensor
 
 
 @dataclass(frozen=True)
 class Led:
-    """One luminaire: a round, downward-facing Lambertian emitter.
+    """One luminaire: a downward-facing emitting face driven by its LED-ID's waveform.
 
     Parameters
     ----------
     id : int
-        LED-ID (key into the codebook).
+        LED-ID (key into the codebook). In a building IDs repeat (far apart); the
+        luminaire's slot (its index in ``Scene.leds``) tells two of them apart.
     position_m : (3,) array
-        Centre of the emitting disc (m).
+        Centre of the emitting face (m).
     diameter_m : float
-        Disc diameter (m).
+        Size of the face (m): a disc's or ring's outer diameter, a square panel's
+        side, unless ``luminaire.size_m`` gives width and depth.
     radiance : float
-        Radiance when on (scene units; the sensor is calibrated against 1.0).
+        Radiance at the face's centre when on (scene units; the sensor is
+        calibrated against 1.0).
     profile : LedProfile
         Drive waveform.
+    luminaire : Luminaire
+        Shape, emission profile, angular pattern, colour, drive response, dimming.
     """
 
     id: int
@@ -45,10 +57,109 @@ class Led:
     diameter_m: float
     radiance: float
     profile: LedProfile
+    luminaire: Luminaire = field(default_factory=Luminaire)
 
     @property
     def radius_m(self) -> float:
         return 0.5 * self.diameter_m
+
+    @property
+    def half_sizes_m(self) -> tuple[float, float]:
+        """Half width and half depth of the face (m)."""
+        return half_sizes(self.luminaire, self.diameter_m)
+
+    @property
+    def extent_m(self) -> float:
+        """Radius (m) of a circle around the centre that holds the whole face."""
+        A, B = self.half_sizes_m
+        return math.hypot(A, B) if self.luminaire.shape in ("rectangle", "superellipse") else max(A, B)
+
+    def outline(self, n: int = 72) -> np.ndarray:
+        """Points (m) on the face's outer rim, (n, 3)."""
+        A, B = self.half_sizes_m
+        return outline_world(self.luminaire, self.position_m, A, B, n)
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """An opaque, diffuse obstacle: a pillar, a beam, a duct.
+
+    Parameters
+    ----------
+    kind : {"box", "cylinder"}
+        An axis-aligned box, or a vertical cylinder.
+    center_m : (3,) tuple
+        Centre (m).
+    size_m : (3,) tuple
+        Box: extents along x, y, z (m). Cylinder: (diameter, diameter, height) (m).
+    reflectance : float
+        Diffuse reflectance, 0-1.
+    """
+
+    kind: str
+    center_m: tuple
+    size_m: tuple
+    reflectance: float = 0.5
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.asarray(self.center_m) - 0.5 * np.asarray(self.size_m)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.asarray(self.center_m) + 0.5 * np.asarray(self.size_m)
+
+    def contains(self, p: np.ndarray) -> bool:
+        p = np.asarray(p, float)
+        if self.kind == "box":
+            return bool(np.all(p > self.lo) and np.all(p < self.hi))
+        c = np.asarray(self.center_m)
+        return bool(math.hypot(p[0] - c[0], p[1] - c[1]) < 0.5 * self.size_m[0] and self.lo[2] < p[2] < self.hi[2])
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "center_m": list(self.center_m), "size_m": list(self.size_m),
+                "reflectance": self.reflectance}
+
+
+@dataclass(frozen=True)
+class Ambient:
+    """Room light other than the luminaires: a dim diffuse ceiling panel, optionally flickering.
+
+    Parameters
+    ----------
+    radiance : float
+        Radiance of the ceiling panel (scene units; 0 = dark room).
+    color_rgb : (3,) tuple
+        Linear RGB gains of its light.
+    flicker : Flicker or None
+        Mains flicker of its output (None: steady).
+    """
+
+    radiance: float = 0.0
+    color_rgb: tuple = (1.0, 1.0, 1.0)
+    flicker: Flicker | None = None
+
+    def to_dict(self) -> dict:
+        return {"radiance": self.radiance, "color_rgb": list(self.color_rgb),
+                "flicker": self.flicker.to_dict() if self.flicker else None}
+
+
+def parse_ambient(sec: Section, base: Ambient | None = None) -> Ambient:
+    """Read an ``[ambient]`` table (every key optional, defaults from ``base``).
+
+    Keys: ``radiance`` (scene units, 0-1e6), ``color_rgb`` (three gains >= 0),
+    ``flicker_hz`` (Hz, 1-10000: twice the mains frequency), ``flicker_depth``
+    (0-1; 0 = steady), ``flicker_waveform`` (sine, rectified).
+    """
+    b = base or Ambient()
+    rad = sec.number("radiance", b.radiance, min=0.0, max=1e6)
+    color = sec.vector("color_rgb", 3, list(b.color_rgb), min=0.0, max=100.0)
+    bf = b.flicker or Flicker()
+    f = sec.number("flicker_hz", bf.frequency_hz, min=1.0, max=1e4)
+    depth = sec.number("flicker_depth", bf.depth, min=0.0, max=1.0)
+    wf = sec.string("flicker_waveform", bf.waveform, choices=["sine", "rectified"])
+    sec.finish()
+    return Ambient(rad, tuple(color), Flicker(f, depth, wf) if depth > 0 else None)
 
 
 @dataclass(frozen=True)
@@ -91,6 +202,16 @@ class RenderSettings:
         Path length limit of Mitsuba's ``path`` integrator.
     window_margin_px : int
         Margin added around each LED's image in its window (px).
+    supersample : int
+        Samples per pixel side with which a luminaire's face is rasterised
+        (``supersample**2`` rays per pixel, on a regular grid).
+    background_smooth_px : float
+        Gaussian sigma (full-resolution px) with which the reduced background
+        render is smoothed before it is interpolated (0 = none): it removes the
+        Monte Carlo noise of the dim reflections, leaving the sensor's own noise.
+    cull_margin_px : int
+        A luminaire gets a basis when its image (with its blur) comes within this
+        many pixels of the frame.
     """
 
     variant: str = "llvm_ad_mono"
@@ -99,6 +220,9 @@ class RenderSettings:
     background_scale: int = 8
     max_depth: int = 3
     window_margin_px: int = 16
+    supersample: int = 4
+    background_smooth_px: float = 8.0
+    cull_margin_px: int = 16
 
 
 @dataclass(frozen=True)
@@ -111,21 +235,63 @@ class Scene:
     camera: Camera
     sensor: SensorParams
     render: RenderSettings
-    ambient_radiance: float = 0.0
+    ambient: Ambient = field(default_factory=Ambient)
     default_pose: Pose = field(default_factory=lambda: Pose(np.zeros(3)))
     codebook: Codebook | None = None
     path: Path | None = None
     assumed: tuple = ()
+    occluders: tuple = ()
+    reuse: dict = field(default_factory=dict)
+    grids: tuple = ()
+
+    @property
+    def ambient_radiance(self) -> float:
+        return self.ambient.radiance
 
     def led(self, led_id: int) -> Led:
+        """The luminaire with this LED-ID (the first one, where IDs repeat)."""
         for led in self.leds:
             if led.id == led_id:
                 return led
         raise KeyError(led_id)
 
+    @property
+    def ids_repeat(self) -> bool:
+        return len({led.id for led in self.leds}) < len(self.leds)
+
+    def positions_of(self, led_id: int) -> np.ndarray:
+        """Positions (m) of every luminaire with this LED-ID, (n, 3)."""
+        return np.array([led.position_m for led in self.leds if led.id == led_id], float).reshape(-1, 3)
+
     def led_map(self) -> dict:
-        """LED-ID -> position (m), as the solver takes it."""
+        """LED-ID -> position (m), as the solver takes it.
+
+        Raises
+        ------
+        VlpSimError
+            When IDs repeat (a building): an ID alone does not say which luminaire
+            was seen; see :meth:`positions_of` and ``reuse``.
+        """
+        if self.ids_repeat:
+            raise VlpSimError(f"scene {self.name}: LED-IDs repeat ({len(self.leds)} luminaires, "
+                              f"{len({led.id for led in self.leds})} IDs; reuse: {self.reuse.get('method', '?')}), "
+                              "so an ID does not name one position; resolve it from its neighbours "
+                              "(Scene.positions_of, Scene.reuse)")
         return {led.id: np.asarray(led.position_m, float) for led in self.leds}
+
+    def id_reuse_distance_m(self) -> float:
+        """Smallest horizontal distance (m) between two luminaires with the same LED-ID (inf if none repeat)."""
+        by_id: dict = {}
+        for led in self.leds:
+            by_id.setdefault(led.id, []).append(np.asarray(led.position_m[:2], float))
+        best = math.inf
+        for pts in by_id.values():
+            if len(pts) > 1:
+                P = np.array(pts)
+                d = np.sqrt(((P[:, None, :] - P[None, :, :]) ** 2).sum(-1))
+                d[np.arange(len(P)), np.arange(len(P))] = math.inf
+                best = min(best, float(d.min()))
+        return best
 
     def replace(self, **kw) -> "Scene":
         return replace(self, **kw)
@@ -141,6 +307,10 @@ class Scene:
         if not (0.0 <= z < lowest):
             raise VlpSimError(f"{where}: camera height z={z:g} m must be in [0, {lowest:g}) m "
                               f"(floor to the lowest LED)")
+        for i, occ in enumerate(self.occluders):
+            if occ.contains(pose.position_m):
+                raise VlpSimError(f"{where}: camera at ({x:g}, {y:g}, {z:g}) m is inside occluders[{i}] "
+                                  f"({occ.kind} at {list(occ.center_m)} m)")
 
 
 # -- loading -------------------------------------------------------------------
@@ -157,7 +327,9 @@ def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
     ``focal_length_px`` (px) or as ``focal_length_m`` (m) with ``pixel_pitch_m``
     (m); ``principal_point_px`` ([cx, cy] px, default the sensor centre);
     ``dist`` (k1, k2, p1, p2, k3); ``exposure_s``, ``row_time_s``,
-    ``frame_start_s`` (s); ``rolling_axis`` ("rows" or "columns"). In a scene
+    ``frame_start_s`` (s); ``rolling_axis`` ("rows" or "columns"); the
+    sub-tables ``optics`` (:func:`vlp_sim.sim.optics.parse_optics`) and ``motion``
+    (:func:`vlp_sim.sim.motion.parse_motion`). In a scene
     file (``base`` None) the size, focal length, exposure and row time are
     required; as an override every key is optional and defaults to ``base``. The
     same bounds hold either way. The caller reads any ``pose`` sub-table.
@@ -172,11 +344,13 @@ def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
     if W * H > MAX_PIXELS:
         raise sec.error("width", f"{W} x {H} = {W * H / 1e6:.1f} MP is larger than the {MAX_PIXELS / 1e6:g} MP "
                         "that vlp_sim renders")
+    f_m = base.focal_length_m if base else None
     if sec.has("focal_length_px"):
         if sec.has("focal_length_m"):
             raise sec.error("focal_length_px", "give focal_length_px or focal_length_m (with pixel_pitch_m), "
                             "not both")
         fpx = sec.number("focal_length_px", min=1.0, max=1e6)
+        f_m = None
     elif sec.has("focal_length_m") or base is None:
         f_m = sec.number("focal_length_m", min=0.0, min_exclusive=True, max=1.0)
         pitch = sec.number("pixel_pitch_m", min=0.0, min_exclusive=True, max=1e-3)
@@ -198,7 +372,13 @@ def parse_camera(sec: Section, base: Camera | None = None) -> Camera:
                           max=1.0)
     frame_start = sec.number("frame_start_s", base.frame_start_s if base else 0.0)
     axis = sec.string("rolling_axis", base.rolling_axis if base else "rows", choices=["rows", "columns"])
-    return Camera(W, H, fpx, fpx, cx, cy, np.array(dist), exposure, row_time, frame_start, axis)
+    os_ = sec.section("optics", optional=True)
+    optics = parse_optics(os_, base.optics if base else None, width=W, height=H, focal_length_m=f_m)
+    os_.finish()
+    ms = sec.section("motion", optional=True)
+    motion = parse_motion(ms, base.motion if base else None)
+    ms.finish()
+    return Camera(W, H, fpx, fpx, cx, cy, np.array(dist), exposure, row_time, frame_start, axis, optics, motion, f_m)
 
 
 def parse_render(sec: Section, base: RenderSettings | None = None) -> RenderSettings:
@@ -206,8 +386,9 @@ def parse_render(sec: Section, base: RenderSettings | None = None) -> RenderSett
 
     Keys: ``variant`` (Mitsuba variant), ``spp_led``, ``spp_background`` (samples
     per pixel), ``background_scale`` (reduction of the background render),
-    ``max_depth`` (path length), ``window_margin_px`` (px). See
-    :class:`RenderSettings`.
+    ``max_depth`` (path length), ``window_margin_px`` (px), ``supersample``
+    (rays per pixel side on luminaire faces, 1-16), ``background_smooth_px`` (px),
+    ``cull_margin_px`` (px). See :class:`RenderSettings`.
     """
     b = base or RenderSettings()
     r = RenderSettings(
@@ -217,6 +398,9 @@ def parse_render(sec: Section, base: RenderSettings | None = None) -> RenderSett
         background_scale=sec.integer("background_scale", b.background_scale, min=1, max=64),
         max_depth=sec.integer("max_depth", b.max_depth, min=1, max=64),
         window_margin_px=sec.integer("window_margin_px", b.window_margin_px, min=2, max=4096),
+        supersample=sec.integer("supersample", b.supersample, min=1, max=16),
+        background_smooth_px=sec.number("background_smooth_px", b.background_smooth_px, min=0.0, max=256.0),
+        cull_margin_px=sec.integer("cull_margin_px", b.cull_margin_px, min=0, max=4096),
     )
     sec.finish()
     return r
@@ -238,9 +422,9 @@ def parse_room(sec: Section) -> Room:
 def check_led_in_room(room: Room, led: Led, sec: Section, key: str = "position_m") -> None:
     """Raise a :class:`ConfigError` at ``sec.key`` unless ``led`` fits inside ``room`` below its ceiling."""
     x, y, z = (float(v) for v in led.position_m)
-    d = led.diameter_m
-    if not (-room.half_x + d / 2 <= x <= room.half_x - d / 2 and -room.half_y + d / 2 <= y <= room.half_y - d / 2):
-        raise sec.error(key, f"LED {led.id} at ({x:g}, {y:g}) m with diameter {d:g} m does not fit "
+    rim = led.outline(36)
+    if not (np.all(np.abs(rim[:, 0]) <= room.half_x + 1e-9) and np.all(np.abs(rim[:, 1]) <= room.half_y + 1e-9)):
+        raise sec.error(key, f"LED {led.id} at ({x:g}, {y:g}) m with size {led.diameter_m:g} m does not fit "
                         f"inside the room (|x| <= {room.half_x:g}, |y| <= {room.half_y:g} m)")
     if not (0.0 < z < room.height):
         raise sec.error(key, f"LED {led.id} at z={z:g} m must lie below the ceiling "
@@ -248,6 +432,119 @@ def check_led_in_room(room: Room, led: Led, sec: Section, key: str = "position_m
 
 
 _REQUIRED = Section.REQUIRED
+
+#: Scenes with at most this many luminaires label every one of them in each frame;
+#: larger ones label those whose image comes near the frame.
+LABEL_ALL_MAX = 64
+
+
+def parse_occluder(sec: Section, room: Room) -> Occluder:
+    """Read one ``[[occluders]]`` table.
+
+    Keys: ``kind`` (box, cylinder); ``center_m`` ([x, y, z] m); ``size_m`` (box:
+    [x, y, z] extents m) or, for a cylinder, ``diameter_m`` and ``height_m`` (m);
+    ``reflectance`` (0-1, default 0.5). The occluder must lie inside the room.
+    """
+    kind = sec.string("kind", "box", choices=["box", "cylinder"])
+    c = sec.vector("center_m", 3)
+    if kind == "box":
+        size = sec.vector("size_m", 3, min=1e-3, max=1000.0)
+    else:
+        d = sec.number("diameter_m", min=1e-3, max=1000.0)
+        h = sec.number("height_m", min=1e-3, max=1000.0)
+        size = [d, d, h]
+    refl = sec.number("reflectance", 0.5, min=0.0, max=1.0)
+    sec.finish()
+    occ = Occluder(kind, tuple(c), tuple(size), refl)
+    lo, hi = occ.lo, occ.hi
+    if not (lo[0] >= -room.half_x - 1e-9 and hi[0] <= room.half_x + 1e-9 and lo[1] >= -room.half_y - 1e-9
+            and hi[1] <= room.half_y + 1e-9 and lo[2] >= -1e-9 and hi[2] <= room.height + 1e-9):
+        raise sec.error("center_m", f"{kind} from {lo.round(3).tolist()} to {hi.round(3).tolist()} m does not fit "
+                        f"inside the room ({room.size_m} m)")
+    return occ
+
+
+def _luminaire_types(root: Section) -> dict:
+    types = {"default": Luminaire()}
+    ls = root.section("luminaires", optional=True)
+    for name in list(ls.data):
+        if not isinstance(name, str) or not name.replace("_", "").isalnum():
+            raise ls.error(str(name), "a luminaire type name must be letters, digits and _")
+        sub = ls.section(name)
+        types[name] = parse_luminaire(sub)
+        sub.finish()
+    ls.finish()
+    return types
+
+
+def _luminaire_of(sec: Section, types: dict, key: str = "luminaire") -> Luminaire:
+    name = sec.string(key, "default")
+    if name not in types:
+        raise sec.error(key, f"unknown luminaire type {name!r}; the scene defines "
+                        f"{', '.join(sorted(types))} ([luminaires.NAME] tables)")
+    return types[name]
+
+
+def _grid_leds(sec: Section, types: dict, codebook: Codebook) -> tuple[list, dict]:
+    """The luminaires of one ``[[led_grid]]`` table and a description of its ID tiling."""
+    origin = sec.vector("origin_m", 3)
+    pitch = sec.vector("pitch_m", 2, min=1e-3, max=1000.0)
+    count = sec.raw("count")
+    if (not isinstance(count, list) or len(count) != 2 or
+            any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in count)):
+        raise sec.error("count", f"expected [nx, ny], two integers >= 1, got {count!r}")
+    nx, ny = count
+    if nx * ny > 100_000:
+        raise sec.error("count", f"{nx} x {ny} luminaires is more than the 100000 a scene may hold")
+    diameter = sec.number("diameter_m", 0.10, min=0.0, min_exclusive=True, max=5.0)
+    rad = sec.number("radiance", 1.0, min=0.0, min_exclusive=True, max=1e6)
+    pattern = sec.raw("luminaire_pattern", None)
+    if pattern is not None:
+        if not isinstance(pattern, list) or not pattern or not all(isinstance(x, str) for x in pattern):
+            raise sec.error("luminaire_pattern", "expected an array of luminaire type names")
+        for name in pattern:
+            if name not in types:
+                raise sec.error("luminaire_pattern", f"unknown luminaire type {name!r}")
+        lums = [types[n] for n in pattern]
+        if sec.has("luminaire"):
+            raise sec.error("luminaire", "give luminaire or luminaire_pattern, not both")
+    else:
+        lums = [_luminaire_of(sec, types)]
+    diameters = sec.vector("diameter_pattern_m", len(lums), [diameter] * len(lums), min=1e-4, max=5.0)
+    tile = sec.raw("id_tile", None)
+    if tile is not None:
+        if (not isinstance(tile, list) or not tile or not all(isinstance(r, list) and r for r in tile)
+                or len({len(r) for r in tile}) != 1
+                or any(isinstance(x, bool) or not isinstance(x, int) for r in tile for x in r)):
+            raise sec.error("id_tile", "expected a rectangular array of arrays of LED-IDs (rows along y)")
+        tile_ids = [list(r) for r in tile]
+        if sec.has("id_start") or sec.has("id_tile_size"):
+            raise sec.error("id_tile", "give id_tile, or id_start with id_tile_size, not both")
+    else:
+        start = sec.integer("id_start", 1, min=0)
+        tsize = sec.raw("id_tile_size", [nx, ny])
+        if (not isinstance(tsize, list) or len(tsize) != 2 or
+                any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in tsize)):
+            raise sec.error("id_tile_size", f"expected [tx, ty], two integers >= 1, got {tsize!r}")
+        tx, ty = tsize
+        tile_ids = [[start + i + tx * j for i in range(tx)] for j in range(ty)]
+    ty, tx = len(tile_ids), len(tile_ids[0])
+    for r in tile_ids:
+        for x in r:
+            if x not in codebook:
+                raise sec.error("id_tile" if tile is not None else "id_start",
+                                f"LED id {x} of the grid's tiling is not in codebook {codebook.path.name} "
+                                f"(ids {codebook.ids[0]}..{codebook.ids[-1]})")
+    leds = []
+    for j in range(ny):
+        for i in range(nx):
+            k = (i + j) % len(lums)
+            led_id = tile_ids[j % ty][i % tx]
+            pos = np.array([origin[0] + i * pitch[0], origin[1] + j * pitch[1], origin[2]])
+            leds.append(Led(led_id, pos, diameters[k], rad, codebook[led_id], lums[k]))
+    info = {"origin_m": origin, "pitch_m": pitch, "count": [nx, ny], "id_tile": tile_ids,
+            "reuse_period_m": [tx * pitch[0], ty * pitch[1]]}
+    return leds, info
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -282,10 +579,7 @@ def load_scene(path: str | Path) -> Scene:
 
     codebook = load_codebook(root.resource("codebook", "led_profiles"))
     room = parse_room(root.section("room"))
-
-    amb = root.section("ambient", optional=True)
-    ambient = amb.number("radiance", 0.0, min=0.0, max=1e6)
-    amb.finish()
+    ambient = parse_ambient(root.section("ambient", optional=True))
 
     cs = root.section("camera")
     camera = parse_camera(cs)
@@ -296,27 +590,66 @@ def load_scene(path: str | Path) -> Scene:
     ps.finish()
     cs.finish()
 
+    types = _luminaire_types(root)
     leds = []
-    led_secs = root.sections("leds")
-    if not led_secs:
-        raise root.error("leds", "a scene needs at least one [[leds]] table")
+    led_secs = root.sections("leds", optional=True)
+    grid_secs = root.sections("led_grid", optional=True)
+    if not led_secs and not grid_secs:
+        raise root.error("leds", "a scene needs at least one [[leds]] or [[led_grid]] table")
+    owners = []
     for sec in led_secs:
         led_id = sec.integer("id", min=0)
         if led_id not in codebook:
             raise sec.error("id", f"LED id {led_id} is not in codebook {codebook.path.name} "
                             f"(ids {codebook.ids[0]}..{codebook.ids[-1]})")
-        if any(led.id == led_id for led in leds):
-            raise sec.error("id", f"duplicate LED id {led_id}")
         p = sec.vector("position_m", 3)
         d = sec.number("diameter_m", 0.10, min=0.0, min_exclusive=True, max=5.0)
         rad = sec.number("radiance", 1.0, min=0.0, min_exclusive=True, max=1e6)
+        lum = parse_luminaire(sec, _luminaire_of(sec, types))
         sec.finish()
-        led = Led(led_id, np.array(p), d, rad, codebook[led_id])
-        check_led_in_room(room, led, sec)
-        idx = codebook.ids.index(led_id)
-        check_resolvable(led.profile, camera.row_time_s, camera.exposure_s, codebook.path,
-                         f"profile[{idx}].frequency_hz")
-        leds.append(led)
+        leds.append(Led(led_id, np.array(p), d, rad, codebook[led_id], lum))
+        owners.append((sec, "position_m"))
+    grids = []
+    for sec in grid_secs:
+        gl, info = _grid_leds(sec, types, codebook)
+        sec.finish()
+        leds.extend(gl)
+        owners.extend([(sec, "origin_m")] * len(gl))
+        grids.append(info)
+    for led, (sec, key) in zip(leds, owners):
+        check_led_in_room(room, led, sec, key)
+    checked = set()
+    for led in leds:
+        if led.id not in checked:
+            idx = codebook.ids.index(led.id)
+            check_resolvable(led.profile, camera.row_time_s, camera.exposure_s, codebook.path,
+                             f"profile[{idx}].frequency_hz")
+            checked.add(led.id)
+
+    occluders = tuple(parse_occluder(sec, room) for sec in root.sections("occluders", optional=True))
+
+    rs = root.section("reuse", optional=True)
+    reuse = {"method": rs.string("method", "IDs unique" if not grids else "grid tiling")}
+    stated = rs.number("min_distance_m", None, min=0.0, max=1e6)
+    rs.finish()
+    tmp = Scene(name, room, tuple(leds), camera, SensorParams(), RenderSettings())
+    actual = tmp.id_reuse_distance_m()
+    if tmp.ids_repeat:
+        if stated is None:
+            if not grids:
+                seen = set()
+                for sec, led in zip(led_secs, leds):
+                    if led.id in seen:
+                        raise sec.error("id", f"duplicate LED id {led.id} (a building that reuses IDs states "
+                                        "[reuse] min_distance_m)")
+                    seen.add(led.id)
+            raise rs.error("min_distance_m", f"LED-IDs repeat (closest repeat {actual:.3g} m apart): state the "
+                           "reuse distance ([reuse] min_distance_m) so that positioning can rely on it")
+        if actual < stated - 1e-9:
+            raise rs.error("min_distance_m", f"two luminaires with the same LED-ID are only {actual:.3g} m apart, "
+                           f"closer than the stated {stated:g} m")
+    reuse.update(min_distance_m=stated if stated is not None else actual, measured_min_distance_m=actual,
+                 grids=grids)
 
     lowest = min(led.position_m[2] for led in leds)
     if pose.position_m[2] >= lowest:
@@ -327,6 +660,14 @@ def load_scene(path: str | Path) -> Scene:
         raise ps.error("position_m", f"camera at {list(pose.position_m)} m is outside the room")
 
     sensor = load_sensor(root.section("sensor", optional=True))
+    if sensor.reference_exposure_s is None:
+        # The calibration holds at the scene camera's exposure unless the file says otherwise.
+        sensor = replace(sensor, reference_exposure_s=camera.exposure_s)
     render = parse_render(root.section("render", optional=True))
     root.finish()
-    return Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed))
+    scene = Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed),
+                  occluders, reuse, tuple(grids))
+    for i, occ in enumerate(occluders):
+        if occ.contains(pose.position_m):
+            raise ps.error("position_m", f"camera is inside occluders[{i}]")
+    return scene
