@@ -28,7 +28,7 @@ EXIT_CODES = """exit status:
 
 # Options whose values may start with '-' (negative coordinates): argparse would
 # take "-0.3,0.1,0,90" for an option, so such values are glued on as "--pose=...".
-_SIGNED_VALUE_OPTIONS = {"--pose", "--tilt", "--gravity"}
+_SIGNED_VALUE_OPTIONS = {"--pose", "--tilt", "--gravity", "--velocity", "--angular-velocity"}
 
 
 def _glue_signed_values(argv: list[str]) -> list[str]:
@@ -135,10 +135,34 @@ def cmd_render(args) -> int:
             raise VlpSimError("--tilt needs --pose")
         pose = scene.default_pose
     scene.check_pose(pose, "--pose")
+    exposure = None
+    if args.exposure is not None:
+        exposure = parse_floats(args.exposure, [1], "--exposure SECONDS")[0]
+        if not 1e-7 <= exposure <= 1.0:
+            raise VlpSimError(f"--exposure must be between 1e-7 and 1 s, got {exposure:g} s")
+    if args.velocity is not None or args.angular_velocity is not None:
+        import dataclasses
+        import math
+        m = scene.camera.motion
+        vel = m.velocity_m_s
+        ang = m.angular_velocity_rad_s
+        if args.velocity is not None:
+            vel = tuple(parse_floats(args.velocity, [3], "--velocity VX,VY,VZ"))
+            if max(abs(x) for x in vel) > 100:
+                raise VlpSimError("--velocity: each component must be within +-100 m/s")
+        if args.angular_velocity is not None:
+            w = parse_floats(args.angular_velocity, [3], "--angular-velocity WX,WY,WZ_DEG_S")
+            if max(abs(x) for x in w) > 3600:
+                raise VlpSimError("--angular-velocity: each component must be within +-3600 deg/s")
+            ang = tuple(math.radians(x) for x in w)
+        scene = scene.replace(camera=scene.camera.replace(motion=dataclasses.replace(
+            m, velocity_m_s=tuple(vel), angular_velocity_rad_s=tuple(ang))))
+    if args.seed < 0 or args.seed >= 2 ** 64:
+        raise VlpSimError(f"--seed must be an integer in [0, 2**64), got {args.seed}")
     out = out_dir(args.out)
     fr = FrameRenderer(scene)
     bases = fr.bases(pose, args.seed)
-    frame = fr.frame(bases, args.seed, 0)
+    frame = fr.frame(bases, args.seed, 0, exposure_s=exposure)
     paths = frame.save(out, exr=args.exr)
     vis = [led["id"] for led in frame.labels["leds"] if led["visible"]]
     print(f"wrote {', '.join(str(p) for p in paths.values())} (LEDs visible: {vis or 'none'})", file=sys.stderr)
@@ -270,7 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", metavar="X,Y,Z,YAW_DEG",
                    help="camera position (m) and yaw (deg); default: the scene's [camera.pose]")
     p.add_argument("--tilt", metavar="ROLL_DEG,PITCH_DEG", help="camera roll and pitch (deg; default level)")
-    p.add_argument("--seed", type=int, default=0, help="root seed: the same seed gives the same bytes (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="root seed in [0, 2**64): the same seed gives the same bytes (default 0)")
+    p.add_argument("--exposure", metavar="SECONDS",
+                   help="exposure time (s, 1e-7 to 1) instead of the scene's camera.exposure_s; the signal scales "
+                        "with it (the sensor is calibrated at sensor.reference_exposure_s)")
+    p.add_argument("--velocity", metavar="VX,VY,VZ",
+                   help="camera velocity during the frame (m/s, world frame; default the scene's camera.motion)")
+    p.add_argument("--angular-velocity", metavar="WX,WY,WZ_DEG_S",
+                   help="camera turn rate about its own X, Y, Z axes (deg/s; default the scene's camera.motion)")
     p.add_argument("--exr", action="store_true", help="also write the linear frame as frame.exr (default off)")
     p.add_argument("--out", required=True, help="output folder (created)")
 

@@ -64,7 +64,8 @@ def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
         ``white_balance_rgb`` used (rgb output).
     """
     info: dict = {}
-    if p.output == "raw" or (p.output == "grey" and p.gamma == 1.0):
+    linear_out = p.gamma == 1.0 and p.tone_curve == "gamma"
+    if p.output == "raw" or (p.output == "grey" and linear_out):
         return raw, info
     full = float(p.max_code - p.black_level)
     x = raw.astype(np.float32)
@@ -72,7 +73,7 @@ def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
     x *= np.float32(1.0 / full)
     if p.output == "grey":
         np.clip(x, 0.0, 1.0, out=x)
-        np.power(x, np.float32(1.0 / p.gamma), out=x)
+        tone(p, x)
         x *= np.float32(p.max_code)
         np.rint(x, out=x)
         return x.astype(raw.dtype), info
@@ -89,13 +90,26 @@ def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
         mos = (x * np.float32(65535.0) + np.float32(0.5)).astype(np.uint16)
         rgb = cv2.cvtColor(mos, _bayer_code(p)).astype(np.float32)
         rgb *= np.float32(1.0 / 65535.0)
-    if p.gamma != 1.0:
-        np.power(rgb, np.float32(1.0 / p.gamma), out=rgb)
+    tone(p, rgb)
     if p.out_max == 255:
         return cv2.convertScaleAbs(rgb, alpha=255.0), info
     rgb *= np.float32(p.out_max)
     np.rint(rgb, out=rgb)
     return rgb.astype(np.uint16), info
+
+
+def tone(p: SensorParams, x: np.ndarray) -> np.ndarray:
+    """Apply the tone curve in place to a linear signal in [0, 1]."""
+    if p.tone_curve == "srgb":
+        low = x <= 0.0031308
+        lo_vals = x[low] * np.float32(12.92)
+        np.power(x, np.float32(1.0 / 2.4), out=x)
+        x *= np.float32(1.055)
+        x -= np.float32(0.055)
+        x[low] = lo_vals
+    elif p.gamma != 1.0:
+        np.power(x, np.float32(1.0 / p.gamma), out=x)
+    return x
 
 
 def file_image(p: SensorParams, image: np.ndarray) -> np.ndarray:
@@ -116,4 +130,4 @@ def jpeg_round_trip(image: np.ndarray, quality: int) -> tuple[np.ndarray, bytes]
     return cv2.imdecode(buf, flag), data
 
 
-__all__ = ["process", "site_map", "white_balance_gains", "file_image", "jpeg_round_trip"]
+__all__ = ["process", "tone", "site_map", "white_balance_gains", "file_image", "jpeg_round_trip"]

@@ -9,9 +9,10 @@ A luminaire is a flat, downward-facing emitting face (docs/design.md section 12)
   ``rho`` (0 at the centre, 1 on the rim, following the shape: ``r/R`` for a
   disc or ring, ``max(|a|/A, |b|/B)`` for a rectangle, the Lame radius for a
   superellipse): ``uniform`` (a diffuser), ``peaked`` (a bulb: a hot core with
-  a Gaussian fall-off, ``edge_level + (1 - edge_level) exp(-rho**2 / (2
-  peak_sigma**2))``), or ``table`` (a measured radial profile, linearly
-  interpolated);
+  a fall-off, ``edge_level + (1 - edge_level) exp(-(rho / peak_sigma)**p / 2)``
+  with ``p = peak_exponent``: 2 is Gaussian, 1 exponential, as the frosted bulbs
+  of the Luxapose photos, whose brightness halves every few pixels), or
+  ``table`` (a measured radial profile, linearly interpolated);
 - **angular pattern**: Lambertian of order m (intensity ``I(theta) = I0
   cos(theta)**m``, i.e. radiance ``cos(theta)**(m - 1)``; m = 1 is a perfect
   diffuser) or a table of relative intensity ``I(theta) / I0``;
@@ -64,7 +65,9 @@ class Luminaire:
         Rotation of the face's axes about the vertical (rad).
     profile : {"uniform", "peaked", "table"}
     peak_sigma : float
-        Peaked: the core's Gaussian sigma in units of the face's half size.
+        Peaked: the core's width in units of the face's half size.
+    peak_exponent : float
+        Peaked: the fall-off's exponent p (2 Gaussian, 1 exponential), 0.2-8.
     edge_level : float
         Peaked: radiance far from the core relative to the centre, in [0, 1].
     profile_table : tuple of (rho, value)
@@ -93,7 +96,7 @@ class Luminaire:
     yaw_rad: float = 0.0
     profile: str = "uniform"
     peak_sigma: float = 0.35
-    edge_level: float = 0.05
+    edge_level: float = 0.0
     profile_table: tuple = ()
     angular: str = "lambertian"
     lambertian_order: float = 1.0
@@ -102,6 +105,7 @@ class Luminaire:
     spectrum: tuple = ()
     response: DriveResponse = field(default_factory=DriveResponse)
     dimming: float = 1.0
+    peak_exponent: float = 2.0
 
     @property
     def is_default_disc(self) -> bool:
@@ -120,7 +124,7 @@ class Luminaire:
         if self.shape == "superellipse":
             d["exponent"] = self.exponent
         if self.profile == "peaked":
-            d.update(peak_sigma=self.peak_sigma, edge_level=self.edge_level)
+            d.update(peak_sigma=self.peak_sigma, peak_exponent=self.peak_exponent, edge_level=self.edge_level)
         if self.profile == "table":
             d["profile_table"] = [list(r) for r in self.profile_table]
         if self.angular == "table":
@@ -131,7 +135,8 @@ class Luminaire:
 
 
 #: Keys of a luminaire table (also accepted in a ``[[leds]]`` table, where they override its type).
-LUMINAIRE_KEYS = ("shape", "size_m", "inner_ratio", "exponent", "yaw_deg", "profile", "peak_sigma", "edge_level",
+LUMINAIRE_KEYS = ("shape", "size_m", "inner_ratio", "exponent", "yaw_deg", "profile", "peak_sigma", "peak_exponent",
+                  "edge_level",
                   "profile_radius", "profile_value", "angular", "lambertian_order", "angular_deg",
                   "angular_intensity", "color_rgb", "spectrum_nm", "spectrum_value", "rise_time_s", "fall_time_s",
                   "dimming")
@@ -161,8 +166,8 @@ def parse_luminaire(sec: Section, base: Luminaire | None = None) -> Luminaire:
     ``[[leds]]`` table (which override the LED's type). Keys and units:
     ``shape`` (disc, rectangle, ring, superellipse); ``size_m`` ([width, depth] m);
     ``inner_ratio`` (ring, [0, 1)); ``exponent`` (superellipse, 1-100); ``yaw_deg``;
-    ``profile`` (uniform, peaked, table) with ``peak_sigma`` (0.01-10 half sizes)
-    and ``edge_level`` (0-1), or ``profile_radius`` / ``profile_value`` (rho in
+    ``profile`` (uniform, peaked, table) with ``peak_sigma`` (0.005-10 half sizes),
+    ``peak_exponent`` (0.2-8) and ``edge_level`` (0-1), or ``profile_radius`` / ``profile_value`` (rho in
     [0, 1], relative radiance >= 0); ``angular`` (lambertian, table) with
     ``lambertian_order`` (0-100), or ``angular_deg`` / ``angular_intensity``
     (0-90 deg, relative intensity >= 0); ``color_rgb`` (three gains >= 0) or
@@ -177,7 +182,8 @@ def parse_luminaire(sec: Section, base: Luminaire | None = None) -> Luminaire:
     expo = sec.number("exponent", b.exponent, min=1.0, max=100.0)
     yaw = math.radians(sec.number("yaw_deg", math.degrees(b.yaw_rad), min=-360.0, max=360.0))
     profile = sec.string("profile", b.profile, choices=PROFILES)
-    sigma = sec.number("peak_sigma", b.peak_sigma, min=0.01, max=10.0)
+    sigma = sec.number("peak_sigma", b.peak_sigma, min=0.005, max=10.0)
+    pexp = sec.number("peak_exponent", b.peak_exponent, min=0.2, max=8.0)
     edge = sec.number("edge_level", b.edge_level, min=0.0, max=1.0)
     ptable = _table(sec, "profile_radius", "profile_value", b.profile_table, xmin=0.0, xmax=1.0,
                     what="a measured radial profile")
@@ -209,10 +215,8 @@ def parse_luminaire(sec: Section, base: Luminaire | None = None) -> Luminaire:
     rise = sec.number("rise_time_s", b.response.rise_time_s, min=0.0, max=0.1)
     fall = sec.number("fall_time_s", b.response.fall_time_s, min=0.0, max=0.1)
     dim = sec.number("dimming", b.dimming, min=0.0, max=1.0, min_exclusive=True)
-    if shape == "ring" and inner <= 0.0 and sec.has("inner_ratio"):
-        pass  # a ring with no hole is a disc; allowed
     return Luminaire(shape, tuple(size) if size else None, inner, expo, yaw, profile, sigma, edge, ptable, angular,
-                     order, atable, tuple(color), spectrum, DriveResponse(rise, fall), dim)
+                     order, atable, tuple(color), spectrum, DriveResponse(rise, fall), dim, pexp)
 
 
 # -- geometry of the face ----------------------------------------------------------
@@ -259,7 +263,7 @@ def profile_value(lum: Luminaire, rho: np.ndarray) -> np.ndarray:
     if lum.profile == "uniform":
         return np.ones_like(rho)
     if lum.profile == "peaked":
-        return lum.edge_level + (1.0 - lum.edge_level) * np.exp(-0.5 * (rho / lum.peak_sigma) ** 2)
+        return lum.edge_level + (1.0 - lum.edge_level) * np.exp(-0.5 * (rho / lum.peak_sigma) ** lum.peak_exponent)
     xs, ys = zip(*lum.profile_table)
     return np.interp(rho, xs, ys)
 
@@ -360,35 +364,57 @@ def flux_radiance(lum: Luminaire, radiance: float, A: float, B: float) -> float:
     return float(radiance * lum.dimming * _face_stats(lum, A, B)[1] * flux_factor(lum))
 
 
-def face_mesh(lum: Luminaire, position_m, A: float, B: float, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of the face, facing down: ``(vertices (V, 3) m, faces (F, 3) int)``.
+def mesh_rings(lum: Luminaire) -> np.ndarray:
+    """Normalised radii of the mesh's rings: one for a uniform face, 16 (denser at the core) for a profile."""
+    inner = lum.inner_ratio if lum.shape == "ring" else 0.0
+    if lum.profile == "uniform":
+        return np.array([inner, 1.0])
+    t = np.linspace(0.0, 1.0, 17)
+    return inner + (1.0 - inner) * t ** 2
 
-    A disc or superellipse is a fan around its centre, a ring a strip between its
-    two rims, a rectangle two triangles. The winding makes the normal point down
-    (the emitting side).
+
+def face_mesh(lum: Luminaire, position_m, A: float, B: float, n: int = 64) -> tuple:
+    """Triangles of the face, facing down, with the relative radiance at each vertex.
+
+    Returns ``(vertices (V, 3) m, faces (F, 3) uint32, radiance (V,))``: concentric
+    rings of the face's outline (:func:`mesh_rings`), a fan around the centre for a
+    full face, strips between rings; the radiance is the profile at each vertex
+    (Mitsuba interpolates it linearly over each triangle). The winding makes the
+    normal point down (the emitting side).
     """
     e1, e2, _ = face_axes(lum)
-    if lum.shape == "rectangle":
-        loc = np.array([[-A, -B], [A, -B], [A, B], [-A, B]])
-        tris = np.array([[0, 2, 1], [0, 3, 2]])
-    elif lum.shape == "ring" and lum.inner_ratio > 0:
-        outer = outline_local(lum, A, B, n)
-        inner = outer * lum.inner_ratio
-        loc = np.concatenate([outer, inner])
-        i = np.arange(n)
-        j = (i + 1) % n
-        # Clockwise seen from above (normal down), as for the fan below.
-        tris = np.concatenate([np.stack([i, n + j, j], 1), np.stack([i, n + i, n + j], 1)])
+    rim = outline_local(lum, A, B, n)
+    m = len(rim)
+    rings = mesh_rings(lum)
+    loc, rho, tris = [], [], []
+    if rings[0] == 0.0:
+        loc.append(np.zeros((1, 2)))
+        rho.append(np.zeros(1))
+        i = np.arange(m)
+        tris.append(np.stack([np.zeros(m, int), 1 + i, 1 + (i + 1) % m], 1))
+        first = 1
     else:
-        rim = outline_local(lum, A, B, n)
-        loc = np.concatenate([np.zeros((1, 2)), rim])
-        i = np.arange(n) + 1
-        j = (np.arange(n) + 1) % n + 1
-        tris = np.stack([np.zeros(n, int), j, i], 1)
+        first = 0
+    base = 0 if rings[0] != 0.0 else 1
+    for r in rings[first:]:
+        loc.append(rim * r)
+        rho.append(np.full(m, r))
+    # Strips between consecutive rings (clockwise seen from above, as the fan).
+    n_rings = len(rings) - first
+    for k in range(n_rings - 1):
+        a0 = base + k * m
+        b0 = base + (k + 1) * m
+        i = np.arange(m)
+        j = (i + 1) % m
+        tris.append(np.stack([a0 + i, b0 + j, a0 + j], 1))
+        tris.append(np.stack([a0 + i, b0 + i, b0 + j], 1))
+    loc = np.concatenate(loc)
+    rho = np.concatenate(rho)
     verts = np.asarray(position_m, float) + loc[:, :1] * e1 + loc[:, 1:] * e2
-    return verts, tris.astype(np.uint32)
+    return verts, np.concatenate(tris).astype(np.uint32), profile_value(lum, rho)
 
 
 __all__ = ["Luminaire", "LUMINAIRE_KEYS", "SHAPES", "PROFILES", "ANGULAR", "parse_luminaire", "half_sizes",
            "face_axes", "normalised_radius", "face_radiance", "profile_value", "angular_factor", "outline_local",
-           "outline_world", "face_samples_world", "face_area_m2", "flux_factor", "flux_radiance", "face_mesh"]
+           "outline_world", "face_samples_world", "face_area_m2", "flux_factor", "flux_radiance", "face_mesh",
+           "mesh_rings"]

@@ -4,22 +4,23 @@ This module is the one place that knows Mitsuba's camera frame (+x = image
 left, +y = image up) and its film coordinates (pixel i covers [i, i + 1));
 everything outside it uses the OpenCV convention of :mod:`vlp_sim.sim.camera`.
 
-Luminaire k (its slot in ``Scene.leds``) is the shape ``lum_<k>``: a Mitsuba
-``disk`` or ``rectangle`` where the shape is one, otherwise a mesh built here
-(ring, superellipse). Its area emitter is uniform and Lambertian with the flux
-of the real face (:func:`vlp_sim.sim.luminaire.flux_radiance`): Mitsuba supplies
-the room's reflections; the face as the camera sees it comes from
-:mod:`vlp_sim.sim.raster`.
+Every luminaire's face is a triangle mesh built here (its shape, its emission
+profile as per-vertex radiance), all merged into one Mitsuba mesh: the
+number of Mitsuba emitters, and so the cost of tracing a render, stays the
+same in a 400-luminaire hall as in a two-LED rig. Mitsuba supplies the room's
+reflections (and the reference path's whole images); the fast path takes the
+face as the camera sees it from :mod:`vlp_sim.sim.raster`.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import VlpSimError
 from .camera import Camera, Pose
-from .luminaire import face_mesh, flux_radiance
+from .luminaire import face_area_m2, face_mesh, flux_factor, flux_radiance
 from .scene import Led, Scene
 
 
@@ -32,6 +33,10 @@ def _matrix(R: np.ndarray, t: np.ndarray, scale=(1.0, 1.0, 1.0)) -> np.ndarray:
 
 _FLIP_X = np.diag([1.0, -1.0, -1.0])  # turns a +z-facing primitive to face -z
 
+#: How far below its face (m) the one switchable emitter of the reflection scene sits:
+#: in front of the face's own (dark) copy in the merged mesh, so nothing shadows it.
+SLOT_OFFSET_M = 1e-3
+
 
 def led_to_world(position_m, radius_m: float) -> np.ndarray:
     """4 x 4 transform (m) of a downward-facing luminaire disc of ``radius_m`` centred at ``position_m``."""
@@ -39,58 +44,144 @@ def led_to_world(position_m, radius_m: float) -> np.ndarray:
     return _matrix(_FLIP_X, np.asarray(position_m, float), (r, r, 1.0))
 
 
-def luminaire_to_world(led: Led) -> np.ndarray:
-    """4 x 4 transform of a Mitsuba disk (radius 1) or rectangle ([-1, 1]^2) onto the LED's face, facing down."""
+#: Segments of a face's outline in scenes of up to ``FINE_MESH_MAX`` luminaires (whose
+#: reference renders show the faces) and in larger ones (whose faces only light the room).
+FINE_SEGMENTS, COARSE_SEGMENTS, FINE_MESH_MAX = 64, 16, 64
+
+
+def led_mesh(led: Led, segments: int = FINE_SEGMENTS) -> tuple:
+    """``(vertices, faces, radiance)`` of one luminaire's face: radiance in scene units, fully on.
+
+    The profile is in the vertices' values; the angular pattern, which an area
+    emitter cannot have, enters as its flux factor (a Lambertian face of the same
+    flux; :func:`vlp_sim.sim.luminaire.flux_factor`), and the radiance is scaled by
+    the ratio of the true face's area to the polygon's, so the flux is exact.
+    """
     A, B = led.half_sizes_m
-    yaw = led.luminaire.yaw_rad
-    c, s = math.cos(yaw), math.sin(yaw)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return _matrix(Rz @ _FLIP_X, np.asarray(led.position_m, float), (A, B, 1.0))
+    V, F, rel = face_mesh(led.luminaire, led.position_m, A, B, segments)
+    a = V[F[:, 1]] - V[F[:, 0]]
+    b = V[F[:, 2]] - V[F[:, 0]]
+    poly = 0.5 * float(np.abs(np.cross(a, b)[:, 2]).sum())
+    scale = face_area_m2(led.luminaire, A, B) / poly if poly > 0 else 1.0
+    return V, F, rel * (led.radiance * led.luminaire.dimming * flux_factor(led.luminaire) * scale)
 
 
-def uses_mesh(led: Led) -> bool:
-    """Whether the luminaire's face is a mesh (ring, superellipse) rather than a Mitsuba primitive."""
-    return led.luminaire.shape in ("ring", "superellipse")
+@dataclass
+class LuminaireMeshes:
+    """Every luminaire's face in one triangle mesh, and where each one's vertices lie in it.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float32
+    faces : (F, 3) uint32
+    radiance : (V,) float32
+        Fully-on radiance at each vertex (scene units).
+    starts : (n + 1,) int
+        Luminaire k owns vertices ``starts[k]:starts[k + 1]``.
+    slot_vertices, slot_faces : int
+        The largest single luminaire mesh (the budget of the switchable slot).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    radiance: np.ndarray
+    starts: np.ndarray
+    slot_vertices: int
+    slot_faces: int
+
+    def per_vertex(self, power) -> np.ndarray:
+        """Vertex radiances with luminaire k at ``power[k]`` (0-1)."""
+        counts = np.diff(self.starts)
+        return (self.radiance * np.repeat(np.asarray(power, np.float32), counts)).astype(np.float32)
 
 
-def emitter_radiance(led: Led) -> float:
-    """Radiance of the uniform Lambertian emitter that stands for the face in Mitsuba (fully on)."""
-    A, B = led.half_sizes_m
-    return flux_radiance(led.luminaire, led.radiance, A, B)
+def luminaire_meshes(leds) -> LuminaireMeshes:
+    """Merge every luminaire's face into one mesh (coarser outlines in large scenes)."""
+    vs, fs, rs, starts = [], [], [], [0]
+    nv = 0
+    max_v = max_f = 0
+    seg = FINE_SEGMENTS if len(leds) <= FINE_MESH_MAX else COARSE_SEGMENTS
+    for led in leds:
+        V, F, R = led_mesh(led, seg)
+        vs.append(V)
+        fs.append(F + nv)
+        rs.append(R)
+        nv += len(V)
+        starts.append(nv)
+        Vf, Ff, _ = (V, F, R) if seg == FINE_SEGMENTS else led_mesh(led, FINE_SEGMENTS)
+        max_v, max_f = max(max_v, len(Vf)), max(max_f, len(Ff))
+    return LuminaireMeshes(np.concatenate(vs).astype(np.float32), np.concatenate(fs).astype(np.uint32),
+                           np.concatenate(rs).astype(np.float32), np.array(starts), max_v, max_f)
 
 
-def _mesh(mi, dr, name: str, led: Led, bsdf, emitter):
-    A, B = led.half_sizes_m
-    verts, faces = face_mesh(led.luminaire, led.position_m, A, B)
+def slot_arrays(led: Led, n_vertices: int, n_faces: int, power: float = 1.0) -> tuple:
+    """One luminaire's mesh padded to the slot's budget (extra triangles degenerate), just below its face."""
+    V, F, R = led_mesh(led, FINE_SEGMENTS)
+    Vs = np.zeros((n_vertices, 3), np.float32)
+    Vs[:len(V)] = V - np.array([0.0, 0.0, SLOT_OFFSET_M])
+    Vs[len(V):] = Vs[0]
+    Fs = np.zeros((n_faces, 3), np.uint32)
+    Fs[:len(F)] = F
+    Rs = np.zeros(n_vertices, np.float32)
+    Rs[:len(V)] = R * power
+    return Vs, Fs, Rs
+
+
+def attribute_channels(mi) -> int:
+    """Channels of a radiance attribute: one in monochrome variants, three (grey RGB) otherwise."""
+    return 1 if "mono" in mi.variant() else 3
+
+
+def per_vertex_radiance(mi) -> bool:
+    """Whether faces carry per-vertex radiance (one merged mesh) or one uniform emitter each.
+
+    Mitsuba 3.9's ``scalar_*`` variants crash on a ``mesh_attribute`` emitter of a
+    mesh built in Python; there (the fallback without LLVM) each luminaire is its own
+    mesh with a uniform emitter of the face's flux. Scalar variants trace no
+    kernels, so their cost does not grow with the number of emitters anyway.
+    """
+    return not mi.variant().startswith("scalar")
+
+
+def _mesh(mi, dr, name: str, V, F, bsdf, emitter=None, radiance=None):
     props = mi.Properties()
     props["bsdf"] = bsdf
-    props["emitter"] = emitter
-    mesh = mi.Mesh(name, len(verts), len(faces), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
+    if emitter is not None:
+        props["emitter"] = emitter
+    mesh = mi.Mesh(name, len(V), len(F), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
+    if radiance is not None:
+        ch = attribute_channels(mi)
+        vals = np.repeat(np.asarray(radiance, np.float32)[:, None], ch, axis=1)
+        mesh.add_attribute("vertex_radiance", ch, vals.ravel().tolist())
     mp = mi.traverse(mesh)
-    mp["vertex_positions"] = dr.ravel(mi.Point3f(verts.T.astype(np.float32)))
-    mp["faces"] = dr.ravel(mi.Vector3u(faces.T))
+    mp["vertex_positions"] = type(mp["vertex_positions"])(np.asarray(V, np.float32).ravel())
+    mp["faces"] = type(mp["faces"])(np.asarray(F, np.uint32).ravel())
     mp.update()
     return mesh
 
 
-def mesh_vertices(led: Led) -> np.ndarray:
-    """The (V, 3) vertices of a mesh luminaire at its current position (m)."""
-    A, B = led.half_sizes_m
-    return face_mesh(led.luminaire, led.position_m, A, B)[0]
-
-
-def mitsuba_scene_dict(scene: Scene, with_ambient: bool = True) -> dict:
+def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes | None = None) -> dict:
     """The Mitsuba scene (no sensor) as a dict for ``mi.load_dict``.
 
-    Luminaire k is ``lum_<k>``; occluder i is ``occ_<i>``. With ``with_ambient``
-    and a lit room, the ceiling (``ceiling``) carries the ambient light's emitter,
-    a dim diffuse panel. Without it the ceiling is a plain reflector: Mitsuba's
-    ``hide_emitters`` ends camera paths on any emitting shape, and the reflections
-    of a luminaire on the ceiling must not end there.
+    Every luminaire's face is in one mesh ``lums`` (:func:`luminaire_meshes`): the
+    number of emitters, and with it the cost of a render, does not grow with the
+    building. Two kinds:
+
+    - ``"vis"``: ``lums`` emits, each vertex at the radiance it is given
+      (``lums.vertex_radiance``), and the ceiling (``ceiling``) carries the ambient
+      light's emitter in a lit room. For the ambient basis (luminaires out of view
+      at their mean output) and the reference path (any state).
+    - ``"hid"``: the ceiling a plain reflector, and one switchable emitter ``slot``
+      (moved onto the luminaire being rendered, just below its face) lights the
+      room: the reflection basis of one luminaire. Mitsuba's ``hide_emitters`` ends
+      camera paths on any emitting shape, so nothing else in this scene emits.
+
+    Occluder i is ``occ_<i>``.
     """
     import drjit as dr
     import mitsuba as mi
 
+    meshes = meshes or luminaire_meshes(scene.leds)
     T = mi.ScalarTransform4f
     r = scene.room
     hx, hy, hz = r.half_x, r.half_y, r.height
@@ -103,7 +194,7 @@ def mitsuba_scene_dict(scene: Scene, with_ambient: bool = True) -> dict:
                   "bsdf": diffuse(r.floor_reflectance)}
     ceiling = {"type": "rectangle", "to_world": T(_matrix(_FLIP_X, [0, 0, hz], (hx, hy, 1))),
                "bsdf": diffuse(r.ceiling_reflectance)}
-    if with_ambient and scene.ambient_radiance > 0:
+    if kind == "vis" and scene.ambient_radiance > 0:
         ceiling["emitter"] = {"type": "area",
                               "radiance": {"type": "uniform", "value": float(scene.ambient_radiance)}}
     d["ceiling"] = ceiling
@@ -130,13 +221,26 @@ def mitsuba_scene_dict(scene: Scene, with_ambient: bool = True) -> dict:
             h = 0.5 * occ.size_m[2]
             d[f"occ_{i}"] = {"type": "cylinder", "p0": (c - [0, 0, h]).tolist(), "p1": (c + [0, 0, h]).tolist(),
                              "radius": 0.5 * occ.size_m[0], "bsdf": diffuse(occ.reflectance)}
-    for k, led in enumerate(scene.leds):
-        emitter = {"type": "area", "radiance": {"type": "uniform", "value": float(emitter_radiance(led))}}
-        if uses_mesh(led):
-            d[f"lum_{k}"] = _mesh(mi, dr, f"lum_{k}", led, mi.load_dict(diffuse(0.0)), mi.load_dict(emitter))
-        else:
-            d[f"lum_{k}"] = {"type": "disk" if led.luminaire.shape == "disc" else "rectangle",
-                             "to_world": T(luminaire_to_world(led)), "bsdf": diffuse(0.0), "emitter": emitter}
+    black = mi.load_dict(diffuse(0.0))
+    pv = per_vertex_radiance(mi)
+    attr = ({"type": "area", "radiance": {"type": "mesh_attribute", "name": "vertex_radiance"}} if pv else
+            {"type": "area", "radiance": {"type": "uniform", "value": 0.0}})
+    if kind == "vis" and pv:
+        d["lums"] = _mesh(mi, dr, "lums", meshes.vertices, meshes.faces, black, mi.load_dict(attr),
+                          np.zeros(len(meshes.vertices), np.float32))
+    elif kind == "vis":
+        for k in range(len(meshes.starts) - 1):
+            a, b = meshes.starts[k], meshes.starts[k + 1]
+            sel = np.all((meshes.faces >= a) & (meshes.faces < b), axis=1)
+            d[f"lum_{k}"] = _mesh(mi, dr, f"lum_{k}", meshes.vertices[a:b], meshes.faces[sel] - a, black,
+                                  mi.load_dict(attr))
+    else:
+        # No other faces here: moving the slot then rebuilds a handful of shapes, not the
+        # building's, and the dark faces' absorption (second order, in dim reflections)
+        # is left out of this basis.
+        Vs, Fs, Rs = slot_arrays(scene.leds[0], meshes.slot_vertices, meshes.slot_faces, 0.0)
+        d["slot"] = _mesh(mi, dr, "slot", Vs, Fs, mi.load_dict(diffuse(0.0)), mi.load_dict(attr),
+                          Rs if pv else None)
     return d
 
 
@@ -191,5 +295,11 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
     })
 
 
-__all__ = ["led_to_world", "luminaire_to_world", "uses_mesh", "emitter_radiance", "mesh_vertices",
-           "mitsuba_scene_dict", "mitsuba_sensor"]
+def emitter_radiance(led: Led) -> float:
+    """Radiance of the uniform Lambertian face of the same flux (fully on, scene units)."""
+    A, B = led.half_sizes_m
+    return flux_radiance(led.luminaire, led.radiance, A, B)
+
+
+__all__ = ["led_to_world", "led_mesh", "LuminaireMeshes", "luminaire_meshes", "slot_arrays", "SLOT_OFFSET_M",
+           "emitter_radiance", "attribute_channels", "per_vertex_radiance", "mitsuba_scene_dict", "mitsuba_sensor"]

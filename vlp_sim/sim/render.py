@@ -49,8 +49,8 @@ from .camera import Camera, Pose
 from .cull import Visibility, visibility
 from .grid import Grid, lowres_film, remap_to_grid, to_pinhole_full
 from .luminaire import face_area_m2
-from .mitsuba_scene import emitter_radiance, luminaire_to_world, mesh_vertices, mitsuba_scene_dict, mitsuba_sensor, \
-    uses_mesh
+from .mitsuba_scene import attribute_channels, emitter_radiance, luminaire_meshes, mitsuba_scene_dict, \
+    mitsuba_sensor, per_vertex_radiance, slot_arrays
 from .optics import apply_psf, gaussian_blur, vignetting_factor
 from .raster import exposure_samples_for, rasterize
 from .scene import Scene
@@ -148,6 +148,14 @@ def _state_key(on: dict, ambient: float) -> tuple:
     return tuple(sorted((k, round(float(v), 12)) for k, v in on.items() if v)), round(float(ambient), 12)
 
 
+def _assign(params, key: str, array: np.ndarray, channels: int = 1) -> None:
+    """Set a flat Mitsuba buffer parameter from a NumPy array, in whatever type the variant uses."""
+    a = np.ascontiguousarray(array)
+    if channels > 1:
+        a = np.repeat(a.reshape(-1, 1), channels, axis=1)
+    params[key] = type(params[key])(a.ravel())
+
+
 class Renderer:
     """Renders basis images of a scene with Mitsuba and the face rasteriser.
 
@@ -162,86 +170,101 @@ class Renderer:
     def __init__(self, scene: Scene, variant: str | None = None):
         self.scene = scene
         self.variant = backend.set_variant(variant or scene.render.variant)
+        import drjit as dr
         import mitsuba as mi
 
         self._mi = mi
-        # Two scenes: with the ceiling's ambient emitter (for the ambient basis and
-        # reference renders) and without (hide_emitters would end every camera path
-        # on an emitting ceiling, and a luminaire's reflections there with it).
-        self._scenes = {True: mi.load_dict(mitsuba_scene_dict(scene, True), optimize=False)}
-        self._scenes[False] = (mi.load_dict(mitsuba_scene_dict(scene, False), optimize=False)
-                               if scene.ambient_radiance > 0 else self._scenes[True])
-        # In a dark room both are one scene (key True).
-        self._alias = {True: True, False: False if scene.ambient_radiance > 0 else True}
-        self._params = {k: mi.traverse(s) for k, s in self._scenes.items() if self._alias[k] == k}
+        self._dr = dr
+        self._channels = attribute_channels(mi)
+        self._per_vertex = per_vertex_radiance(mi)
+        self._meshes = luminaire_meshes(scene.leds)
+        # Two scenes (mitsuba_scene_dict): "vis", every face and the ceiling emitting as
+        # told (ambient basis, reference path); "hid", one switchable emitter in front of
+        # the luminaire being rendered and nothing else emitting (its reflections).
+        self._scenes = {k: mi.load_dict(mitsuba_scene_dict(scene, k, self._meshes), optimize=False)
+                        for k in ("vis", "hid")}
+        self._params = {k: mi.traverse(s) for k, s in self._scenes.items()}
         self._integrators = {
             hide: mi.load_dict({"type": "path", "max_depth": scene.render.max_depth, "hide_emitters": hide})
             for hide in (False, True)}
-        self._positions = [tuple(float(x) for x in led.position_m) for led in scene.leds]
-        # As loaded, every emitter is on; the first switch writes them all.
-        self._state = {True: None, False: None}
-        self._on = {True: {}, False: {}}
+        self._leds = scene.leds
+        self._state = {"vis": None, "hid": None}
         self.face_areas = [face_area_m2(led.luminaire, *led.half_sizes_m) for led in scene.leds]
         self.emitter_radiance = [emitter_radiance(led) for led in scene.leds]
 
     # -- emitter switching ----------------------------------------------------------
     def _place(self, leds) -> None:
         """Move the luminaires to ``leds``' positions (e.g. a survey error)."""
-        T = self._mi.ScalarTransform4f
-        import drjit as dr
-
-        changed = set()
-        for i, led in enumerate(leds):
-            pos = tuple(float(x) for x in led.position_m)
-            if pos != self._positions[i]:
-                for key, params in self._params.items():
-                    if uses_mesh(led):
-                        params[f"lum_{i}.vertex_positions"] = dr.ravel(
-                            self._mi.Point3f(mesh_vertices(led).T.astype(np.float32)))
-                    else:
-                        params[f"lum_{i}.to_world"] = T(luminaire_to_world(led))
-                    changed.add(key)
-                self._positions[i] = pos
-        for key in changed:
-            self._params[key].update()
-            self._state[key] = None
-
-    def _switch(self, key: bool, on: dict, ambient: float, uniform: bool = False) -> None:
-        """Set scene ``key``'s emitters: ``on`` maps slot -> power (0-1); ``ambient`` the ceiling's power.
-
-        Emitter sampling follows power, so luminaires that are off cost no samples
-        (in a hall, all but a few); something must then be on (Mitsuba refuses a
-        scene whose emitters all have zero sampling weight), and the callers skip
-        renders of nothing. With ``uniform`` every emitter keeps weight 1 whatever
-        its power: the same seed then traces the same paths in every state, so
-        renders of single emitters add up to the render of all of them to float
-        rounding (the reference path).
-        """
-        key = self._alias[key]
-        state = (_state_key(on, ambient), uniform)
-        if state == self._state[key]:
+        if all(tuple(a.position_m) == tuple(b.position_m) for a, b in zip(leds, self._leds)):
+            self._leds = leds
             return
-        params = self._params[key]
-        prev = self._on[key]
-        first = self._state[key] is None or self._state[key][1] != uniform
-        for slot in (range(len(self.scene.leds)) if first else set(prev) | set(on)):
-            p = float(on.get(slot, 0.0))
-            if not first and p == prev.get(slot, 0.0):
-                continue
-            params[f"lum_{slot}.emitter.radiance.value"] = self.emitter_radiance[slot] * p
-            params[f"lum_{slot}.emitter.sampling_weight"] = (
-                1.0 if uniform else self.emitter_radiance[slot] * self.face_areas[slot] * p)
-        if key and self.scene.ambient_radiance > 0:
-            r = self.scene.room
-            params["ceiling.emitter.radiance.value"] = self.scene.ambient_radiance * ambient
-            params["ceiling.emitter.sampling_weight"] = (
-                1.0 if uniform else self.scene.ambient_radiance * ambient * 4 * r.half_x * r.half_y)
+        self._meshes = luminaire_meshes(leds)
+        params = self._params["vis"]
+        m = self._meshes
+        if self._per_vertex:
+            _assign(params, "lums.vertex_positions", m.vertices)
+        else:
+            for k in range(len(leds)):
+                _assign(params, f"lum_{k}.vertex_positions", m.vertices[m.starts[k]:m.starts[k + 1]])
         params.update()
-        self._on[key] = {k: float(v) for k, v in on.items() if v}
-        self._state[key] = state
+        self._state = {"vis": None, "hid": None}
+        self._leds = leds
 
-    def _render(self, key: bool, hide: bool, sensor, spp: int, seed: int) -> np.ndarray:
-        img = self._mi.render(self._scenes[self._alias[key]], sensor=sensor, integrator=self._integrators[hide], spp=int(spp),
+    def _set_vis(self, power, ambient: float, uniform: bool = False) -> None:
+        """Set the "vis" scene: luminaire k at ``power[k]`` (0-1), the ceiling at ``ambient``.
+
+        Emitter sampling follows power (``uniform`` False): in a hall the ambient
+        basis's light is mostly the faces', in a lit room the ceiling's. With
+        ``uniform`` both emitters keep weight 1 whatever their power: the same seed
+        then traces the same paths in every state, so renders of single
+        luminaires add up to the render of all of them to float rounding (the
+        reference path).
+        """
+        power = np.asarray(power, np.float32)
+        state = (power.tobytes(), float(ambient), uniform)
+        if state == self._state["vis"]:
+            return
+        params = self._params["vis"]
+        flux = power * np.array(self.emitter_radiance) * np.array(self.face_areas)
+        faces = float(flux.sum())
+        if self._per_vertex:
+            _assign(params, "lums.vertex_radiance", self._meshes.per_vertex(power), self._channels)
+        else:
+            for k in range(len(power)):
+                params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
+                params[f"lum_{k}.emitter.sampling_weight"] = 1.0 if uniform else float(flux[k])
+        amb = 0.0
+        if self.scene.ambient_radiance > 0:
+            r = self.scene.room
+            amb = self.scene.ambient_radiance * float(ambient) * 4 * r.half_x * r.half_y
+            params["ceiling.emitter.radiance.value"] = self.scene.ambient_radiance * float(ambient)
+            params["ceiling.emitter.sampling_weight"] = 1.0 if uniform else amb
+        # Mitsuba refuses a scene whose emitters all have zero weight; such a state is never rendered.
+        if self._per_vertex:
+            params["lums.emitter.sampling_weight"] = 1.0 if (uniform or (faces == 0 and amb == 0)) else faces
+        elif faces == 0 and amb == 0:
+            params["lum_0.emitter.sampling_weight"] = 1.0
+        params.update()
+        self._state["vis"] = state
+
+    def _set_hid(self, slot: int) -> None:
+        """Put the "hid" scene's one emitter on luminaire ``slot``, fully on."""
+        if self._state["hid"] == slot:
+            return
+        m = self._meshes
+        V, F, R = slot_arrays(self._leds[slot], m.slot_vertices, m.slot_faces)
+        params = self._params["hid"]
+        _assign(params, "slot.vertex_positions", V)
+        _assign(params, "slot.faces", F)
+        if self._per_vertex:
+            _assign(params, "slot.vertex_radiance", R, self._channels)
+        else:
+            params["slot.emitter.radiance.value"] = float(self.emitter_radiance[slot])
+        params.update()
+        self._state["hid"] = slot
+
+    def _render(self, key: str, hide: bool, sensor, spp: int, seed: int) -> np.ndarray:
+        img = self._mi.render(self._scenes[key], sensor=sensor, integrator=self._integrators[hide], spp=int(spp),
                               seed=int(seed))
         a = np.array(img, dtype=np.float32)
         if a.ndim == 3:
@@ -300,11 +323,14 @@ class Renderer:
                                occluders=self.scene.occluders, coverage_only=True)
         np.minimum(cover, 1.0, out=cover)
         if self.scene.ambient_radiance > 0 or static:
-            self._switch(True, static, 1.0)
-            lowres[None] = _fill_holes(self._render(True, False, sensor, n_spp, seed), cover)
+            power = np.zeros(len(leds))
+            for k, p in static.items():
+                power[k] = p
+            self._set_vis(power, 1.0)
+            lowres[None] = _fill_holes(self._render("vis", False, sensor, n_spp, seed), cover)
         for k in in_view:
-            self._switch(False, {k: 1.0}, 0.0)
-            lowres[k] = _fill_holes(self._render(False, True, sensor, n_spp, seed), cover)
+            self._set_hid(k)
+            lowres[k] = _fill_holes(self._render("hid", True, sensor, n_spp, seed), cover)
         grid.plane_z = float(np.median([led.position_m[2] for led in leds]))
         b = BasisSet(pose, camera, Basis(None), {}, [], seed, leds, vis, grid, T, lowres, self.scene.ambient.flicker)
         self.assemble(b, T)
@@ -407,12 +433,15 @@ class Renderer:
                 if led.id in on:
                     power[k] = float(on[led.id])
         power.update(static or {})
-        amb = float(ambient)
+        amb = float(ambient) if self.scene.ambient_radiance > 0 else 0.0
         if not any(power.values()) and amb == 0:
             return np.zeros((camera.height, camera.width), np.float32)
-        self._switch(True, power, amb, uniform=True)
+        vec = np.zeros(len(leds))
+        for k, p in power.items():
+            vec[k] = p
+        self._set_vis(vec, amb, uniform=True)
         pin = to_pinhole_full(camera)
-        img = self._render(True, False, mitsuba_sensor(pin.film, pose), spp or self.scene.render.spp_led, seed)
+        img = self._render("vis", False, mitsuba_sensor(pin.film, pose), spp or self.scene.render.spp_led, seed)
         img = pin.resample(img)
         return apply_full_optics(img, camera, pose, leds, power)
 

@@ -57,6 +57,9 @@ class SensorParams:
     gamma : float
         Output gamma of grey and rgb output (1 = linear); codes are
         ``(signal / full scale) ** (1 / gamma)`` of the black-subtracted signal.
+    tone_curve : {"gamma", "srgb"}
+        ``gamma``: the power law above; ``srgb``: the sRGB curve (linear toe, then
+        ``1.055 x**(1/2.4) - 0.055``), as phones write JPEGs.
     dark_current_e : float
         Mean dark signal added per frame (electrons).
     shot_noise : bool
@@ -114,6 +117,7 @@ class SensorParams:
     reference_exposure_s: float | None = None
     adc_bits: int = 8
     gamma: float = 1.0
+    tone_curve: str = "gamma"
     dark_current_e: float = 0.0
     shot_noise: bool = True
     shot_noise_model: str = "hybrid"
@@ -199,7 +203,7 @@ class SensorParams:
         d = {"full_well_e": self.full_well_e, "read_noise_e": self.read_noise_e,
              "reference_fill": self.reference_fill, "reference_radiance": self.reference_radiance,
              "reference_exposure_s": self.reference_exposure_s, "adc_bits": self.adc_bits,
-             "gamma": self.gamma, "dark_current_e": self.dark_current_e, "shot_noise": self.shot_noise,
+             "gamma": self.gamma, "tone_curve": self.tone_curve, "dark_current_e": self.dark_current_e, "shot_noise": self.shot_noise,
              "shot_noise_model": self.shot_noise_model, "png_bits": self.png_bits,
              "black_level": self.black_level, "prnu": self.prnu, "dsnu_e": self.dsnu_e,
              "fixed_pattern_seed": self.fixed_pattern_seed, "row_noise_e": self.row_noise_e,
@@ -418,7 +422,7 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
     units: ``full_well_e``, ``read_noise_e``, ``dark_current_e``, ``dsnu_e``,
     ``row_noise_e`` (electrons); ``reference_fill`` (of full well),
     ``reference_radiance`` (scene units), ``reference_exposure_s`` (s);
-    ``adc_bits``; ``gamma``; ``black_level`` (codes); ``prnu`` (relative);
+    ``adc_bits``; ``gamma``; ``tone_curve`` (gamma, srgb); ``black_level`` (codes); ``prnu`` (relative);
     ``fixed_pattern_seed``; ``blooming`` (share, 0-1), ``blooming_length_px`` (px);
     ``cfa`` (none, RGGB, BGGR, GRBG, GBRG); ``response_rgb`` (3 x 3);
     ``response_nm`` with ``response_r``, ``response_g``, ``response_b``;
@@ -463,8 +467,10 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
             raise sec.error("response_nm", "expected strictly increasing wavelengths")
         table = tuple((w * 1e-9, r, g, bb) for w, r, g, bb in zip(nm, *chans))
     gamma = sec.number("gamma", b.gamma, min=0.1, max=10.0)
-    if output == "raw" and gamma != 1.0:
-        raise sec.error("gamma", "raw output is linear: gamma must be 1 (use output = 'rgb' for a processed image)")
+    tone = sec.string("tone_curve", b.tone_curve, choices=["gamma", "srgb"])
+    if output == "raw" and (gamma != 1.0 or tone != "gamma"):
+        raise sec.error("gamma" if gamma != 1.0 else "tone_curve", "raw output is linear: gamma must be 1 and "
+                        "tone_curve 'gamma' (use output = 'rgb' for a processed image)")
     jpeg = sec.integer("jpeg_quality", b.jpeg_quality)
     if jpeg != 0 and not 1 <= jpeg <= 100:
         raise sec.error("jpeg_quality", f"expected 0 (PNG) or a JPEG quality 1-100, got {jpeg}")
@@ -488,6 +494,7 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
                                         min_exclusive=True, max=1.0),
         adc_bits=bits,
         gamma=gamma,
+        tone_curve=tone,
         dark_current_e=sec.number("dark_current_e", b.dark_current_e, min=0.0, max=1e9),
         shot_noise=sec.boolean("shot_noise", b.shot_noise),
         shot_noise_model=sec.string("shot_noise_model", b.shot_noise_model, choices=["hybrid", "exact"]),
