@@ -368,21 +368,59 @@ class FrameRenderer:
         return Frame(image, linear, labels, file_image(sensor, image), encoded)
 
     def _auto_expose(self, bases: BasisSet, phases, T: float, amb_phase: float, linear: np.ndarray) -> tuple:
-        """Pick the exposure that brings the chosen percentile of the signal to the target fill of the well."""
+        """Pick the exposure that brings the chosen percentile of the signal to the target fill of the well.
+
+        Every pixel's signal grows with the exposure, so the percentile does too,
+        but not in proportion (a longer exposure fills the dark stripes, and the
+        percentile may move from the background onto the LEDs): the meter brackets
+        the exposure and refines it in log-exposure (Illinois regula falsi), as a
+        camera converges over its preview frames, to 1 % of the target or eight
+        composites.
+        """
         s = self.scene.sensor
-        sample = linear[::4, ::4].ravel()
-        k = max(int(round(s.auto_exposure_percentile / 100.0 * (sample.size - 1))), 0)
-        level = float(np.partition(sample, k)[k]) * s.electrons_per_unit(T)
         lo, hi = s.auto_exposure_range_s
-        if level <= 0:
-            T_new = hi
-        else:
-            T_new = min(max(T * s.auto_exposure_target * s.full_well_e / level, lo), hi)
-        info = {"metered_exposure_s": T, "metered_level_e": level, "exposure_s": T_new,
-                "percentile": s.auto_exposure_percentile, "target_fill": s.auto_exposure_target}
-        if T_new != T:
-            linear = self.linear_frame(bases, phases, T_new, amb_phase)
-        return T_new, linear, info
+        target = s.auto_exposure_target * s.full_well_e
+        cache = {T: linear}
+
+        def meter(t):
+            if t not in cache:
+                cache[t] = self.linear_frame(bases, phases, t, amb_phase)
+            sample = cache[t][::4, ::4].ravel()
+            k = max(int(round(s.auto_exposure_percentile / 100.0 * (sample.size - 1))), 0)
+            level = float(np.partition(sample, k)[k]) * s.electrons_per_unit(t)
+            return math.log(max(level, 1e-30) / target)
+
+        T = min(max(T, lo), hi)
+        f = meter(T)
+        a = b = None
+        fa = fb = None
+        steps = 0
+        while abs(f) > 0.01 and steps < 8:
+            steps += 1
+            if f < 0:
+                a, fa = T, f
+            else:
+                b, fb = T, f
+            if a is not None and b is not None:
+                # Regula falsi in log T between the bracket's ends.
+                la, lb = math.log(a), math.log(b)
+                T_new = math.exp(la - fa * (lb - la) / (fb - fa)) if fb != fa else math.sqrt(a * b)
+            else:
+                T_new = min(max(T * math.exp(-f), lo), hi)
+                if T_new == T:
+                    break  # at the end of the range
+            T = T_new
+            f = meter(T)
+            # Illinois: halve the stale end's value so the bracket shrinks from both sides.
+            if a is not None and b is not None:
+                if f < 0 and fa is not None and a != T:
+                    fb = fb / 2
+                elif f > 0 and fb is not None and b != T:
+                    fa = fa / 2
+        info = {"metered_exposure_s": float(next(iter(cache))), "percentile": s.auto_exposure_percentile,
+                "target_fill": s.auto_exposure_target, "steps": steps, "exposure_s": T,
+                "metered_level_e": float(target * math.exp(f))}
+        return T, cache[T], info
 
 
 def render_frame(scene: Scene, pose: Pose, seed: int = 0, phases=None,

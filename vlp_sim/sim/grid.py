@@ -125,14 +125,14 @@ class Grid:
         my = np.nan_to_num(qy * f.fy + f.cy, nan=-1e6).astype(np.float32)
         return mx, my
 
-    def vignetting(self, camera: Camera) -> np.ndarray | None:
+    def vignetting_full(self, camera: Camera) -> np.ndarray | None:
+        """Relative illumination at every pixel (H, W), or None without vignetting (cached per camera)."""
         o = camera.optics
         if not o.has_vignetting:
             return None
-        key = ("vig", camera.key, o)
+        key = ("vigfull", camera.key, o)
         if key not in self._cache:
-            q = self.q(camera)
-            self._cache[key] = vignetting_factor(o, (q ** 2).sum(-1)).astype(np.float32)
+            self._cache[key] = self.window_vignetting(camera, (0, 0, self.width, self.height))
         return self._cache[key]
 
     def window_vignetting(self, camera: Camera, window: tuple) -> np.ndarray:
@@ -222,9 +222,18 @@ def remap_to_grid(lowres: np.ndarray, maps: tuple) -> np.ndarray:
     return cv2.remap(lowres, maps[0], maps[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+#: Sub-pixels per side with which the reference path resamples a pinhole render onto a distorted frame.
+REFERENCE_SUBPIXELS = 3
+
+
 @dataclass
 class PinholeFull:
-    """A full-resolution pinhole film covering a (distorted) frame, and the resampling onto it."""
+    """A full-resolution pinhole film covering a (distorted) frame, and the resampling onto it.
+
+    Each distorted pixel averages the pinhole image at ``REFERENCE_SUBPIXELS**2``
+    points spread over its area, so a pixel gathers what its area sees even where
+    the lens compresses the image several pinhole pixels into one.
+    """
 
     film: Camera
     camera: Camera
@@ -233,8 +242,11 @@ class PinholeFull:
     def resample(self, img: np.ndarray) -> np.ndarray:
         if self.maps is None:
             return img
-        return cv2.remap(img, self.maps[0], self.maps[1], interpolation=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
+        n = REFERENCE_SUBPIXELS
+        sub = cv2.remap(img, self.maps[0], self.maps[1], interpolation=cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        H, W = self.camera.height, self.camera.width
+        return sub.reshape(H, n, W, n).mean(axis=(1, 3)).astype(np.float32)
 
 
 _PIN_CACHE: dict = {}
@@ -254,7 +266,11 @@ def to_pinhole_full(camera: Camera) -> PinholeFull:
     if key in _PIN_CACHE:
         return _PIN_CACHE[key]
     W, H = camera.width, camera.height
-    uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    n = REFERENCE_SUBPIXELS
+    offs = (np.arange(n) + 0.5) / n - 0.5
+    us = (np.arange(W)[:, None] + offs[None, :]).ravel()
+    vs = (np.arange(H)[:, None] + offs[None, :]).ravel()
+    uu, vv = np.meshgrid(us, vs)
     q = camera.normalized(np.stack([uu.ravel(), vv.ravel()], 1))
     lo, hi = q.min(axis=0), q.max(axis=0)
     f = camera.fx
@@ -265,8 +281,8 @@ def to_pinhole_full(camera: Camera) -> PinholeFull:
     cy = -lo[1] * f + pad
     film = Camera(fw, fh, f, f, cx, cy, np.zeros(5), camera.exposure_s, camera.row_time_s, camera.frame_start_s,
                   camera.rolling_axis, Optics(), Motion(), None)
-    mx = (q[:, 0] * f + cx).reshape(H, W).astype(np.float32)
-    my = (q[:, 1] * f + cy).reshape(H, W).astype(np.float32)
+    mx = (q[:, 0] * f + cx).reshape(H * n, W * n).astype(np.float32)
+    my = (q[:, 1] * f + cy).reshape(H * n, W * n).astype(np.float32)
     out = PinholeFull(film, camera, (mx, my))
     if len(_PIN_CACHE) > 4:
         _PIN_CACHE.clear()

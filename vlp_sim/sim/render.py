@@ -81,11 +81,14 @@ class Basis:
     direct: np.ndarray | None = None
     full: np.ndarray | None = None
 
-    def image(self, grid: Grid | None) -> np.ndarray:
+    def image(self, grid: Grid | None, camera: Camera | None = None) -> np.ndarray:
         """The whole basis at full resolution (H, W) (for tests and figures)."""
         if self.full is not None:
             return self.full
         img = grid.upsample(self.smooth)
+        vig = grid.vignetting_full(camera) if camera is not None else None
+        if vig is not None:
+            img *= vig
         if self.direct is not None:
             x0, y0, x1, y1 = self.window
             img[y0:y1, x0:x1] += self.direct
@@ -136,12 +139,12 @@ class BasisSet:
     @property
     def ambient(self) -> np.ndarray:
         """The ambient basis at full resolution (H, W)."""
-        return self.ambient_basis.image(self.grid)
+        return self.ambient_basis.image(self.grid, self.camera)
 
     @property
     def bases(self) -> dict:
         """LED-ID -> full-resolution basis of each luminaire in view (where IDs are unique)."""
-        return {self.leds[k].id: b.image(self.grid) for k, b in self.slot_bases.items()}
+        return {self.leds[k].id: b.image(self.grid, self.camera) for k, b in self.slot_bases.items()}
 
 
 def _state_key(on: dict, ambient: float) -> tuple:
@@ -342,7 +345,6 @@ class Renderer:
         rs = self.scene.render
         grid = b.grid
         sigma_lr = rs.background_smooth_px / rs.background_scale
-        vig_grid = grid.vignetting(camera)
         maps = grid.maps(camera, pose, exposure_s)
 
         def smooth_of(key):
@@ -351,10 +353,7 @@ class Renderer:
                 return np.zeros(grid.shape, np.float32)
             if sigma_lr > 0:
                 lr = cv2.GaussianBlur(lr, (0, 0), sigma_lr, borderType=cv2.BORDER_REPLICATE)
-            g = remap_to_grid(lr, maps)
-            if vig_grid is not None:
-                g *= vig_grid
-            return g
+            return remap_to_grid(lr, maps)
 
         b.ambient_basis = Basis(None, smooth_of(None))
         b.slot_bases = {}
@@ -596,6 +595,10 @@ def composite(bases: BasisSet, phases, out: np.ndarray | None = None, exposure_s
             cv2.resize(acc, (W, H), dst=out, interpolation=cv2.INTER_LINEAR)
         else:
             _put_channel(out, grid.upsample(acc), c, cfa)
+    vig = grid.vignetting_full(cam)
+    if vig is not None:
+        # Vignetting of the reflections, per pixel (the direct images below carry their own).
+        out *= vig
     for k, b in bases.slot_bases.items():
         if b.direct is None:
             continue

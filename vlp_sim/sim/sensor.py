@@ -7,7 +7,9 @@ and DSNU (a fixed offset map), Poisson shot noise (exact in the LED windows
 and wherever it is skewed, a moment-matched Gaussian elsewhere), blooming of
 the charge above full well along the readout direction, Gaussian read noise
 and a per-line (row) noise, full-well clipping, a black-level pedestal and the
-ADC. :mod:`vlp_sim.sim.isp` turns raw codes into the output image
+ADC (DSNU, read and row noise enter after the charge is collected and may
+pull a dark pixel below its mean: only a black-level pedestal keeps that visible).
+:mod:`vlp_sim.sim.isp` turns raw codes into the output image
 (demosaicing, white balance, gamma, JPEG).
 
 Calibration: a fully-on reference luminaire of radiance ``reference_radiance``
@@ -75,7 +77,7 @@ class SensorParams:
         Photo-response non-uniformity: relative standard deviation of a fixed
         per-pixel gain map.
     dsnu_e : float
-        Dark-signal non-uniformity: standard deviation of a fixed per-pixel dark
+        Dark-signal non-uniformity: standard deviation of a fixed, signed per-pixel
         offset (electrons).
     fixed_pattern_seed : int
         Seed of the fixed-pattern maps (a property of the camera, not of a frame).
@@ -362,9 +364,6 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         e *= k
     if p.dark_current_e:
         e += np.float32(p.dark_current_e)
-    if dsnu is not None:
-        e += dsnu
-        np.maximum(e, 0.0, out=e)
     s = np.float32(p.read_noise_e)
     if p.shot_noise and p.shot_noise_model == "exact":
         out[:] = rng.poisson(e)
@@ -395,6 +394,10 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
             _bloom(out, p, line_axis)
         if s > 0:
             out += gaussian_fill(g, rng) * s
+    if dsnu is not None:
+        # A fixed offset per pixel (dark-signal and offset non-uniformity), signed: the
+        # pedestal shows both sides of it.
+        out += dsnu
     if p.row_noise_e:
         n_lines = shape[line_axis]
         offs = (rng.standard_normal(n_lines) * p.row_noise_e).astype(np.float32)
