@@ -110,11 +110,13 @@ class Occluder:
         return np.asarray(self.center_m) + 0.5 * np.asarray(self.size_m)
 
     def contains(self, p: np.ndarray) -> bool:
+        """Whether point ``p`` (m) is inside or on the occluder."""
         p = np.asarray(p, float)
         if self.kind == "box":
-            return bool(np.all(p > self.lo) and np.all(p < self.hi))
+            return bool(np.all(p >= self.lo) and np.all(p <= self.hi))
         c = np.asarray(self.center_m)
-        return bool(math.hypot(p[0] - c[0], p[1] - c[1]) < 0.5 * self.size_m[0] and self.lo[2] < p[2] < self.hi[2])
+        return bool(math.hypot(p[0] - c[0], p[1] - c[1]) <= 0.5 * self.size_m[0] and
+                    self.lo[2] <= p[2] <= self.hi[2])
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "center_m": list(self.center_m), "size_m": list(self.size_m),
