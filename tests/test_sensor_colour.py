@@ -198,8 +198,8 @@ def test_auto_exposure_hits_its_target(paper_scene):
     assert T == f.labels["auto_exposure"]["exposure_s"] and T != cam.exposure_s
     lin = fr.linear_frame(b, {1: 0.0, 2: 0.0}, T)
     e = lin * s.electrons_per_unit(T)
-    sample = e[::4, ::4].ravel()
-    assert np.percentile(sample, 99.5) == pytest.approx(0.5 * s.full_well_e, rel=0.02)
+    sample = np.sort(e[::3, ::3].ravel())  # the meter reads every third pixel, nearest-rank percentile
+    assert sample[round(0.995 * (sample.size - 1))] == pytest.approx(0.5 * s.full_well_e, rel=0.02)
     assert f.labels["auto_exposure"]["steps"] >= 1
 
 

@@ -273,12 +273,22 @@ class FrameRenderer:
         g = np.average(np.array(parts), axis=0, weights=np.array(weights))
         return g if sc.sensor.colour else float(g[0])
 
-    def linear_frame(self, bases: BasisSet, phases, exposure_s: float, ambient_phase_s: float = 0.0) -> np.ndarray:
-        """The composite (linear radiance at each pixel's channel) at ``exposure_s``."""
+    def linear_frame(self, bases: BasisSet, phases, exposure_s: float, ambient_phase_s: float = 0.0,
+                     step: int = 1) -> np.ndarray:
+        """The composite (linear radiance at each pixel's channel) at ``exposure_s`` (every ``step``-th pixel)."""
         sensor = self.scene.sensor
-        if not bases.camera.motion.still and abs(exposure_s - bases.exposure_s) > 1e-15 and bases.grid is not None:
-            # Motion within the exposure depends on its length: rebuild the motion-dependent parts.
-            self.renderer.assemble(bases, exposure_s)
+        cam = bases.camera
+        if step == 1 and not cam.motion.still and bases.grid is not None:
+            # Under motion a line's image depends on its exposure (the instant at its centre, the
+            # smear within it). Rebuild the motion-dependent parts when the change moves the image
+            # by more than 0.02 px.
+            half_diag = 0.5 * math.hypot(cam.width, cam.height)
+            depth = float(np.median([cam.to_camera(bases.leds[k].position_m[None], bases.pose)[0, 2]
+                                     for k in bases.slot_bases] or [3.0]))
+            moved = cam.motion.image_speed_px_s(cam.fx, max(depth, 0.1), half_diag) * abs(exposure_s -
+                                                                                         bases.exposure_s)
+            if moved > 0.02:
+                self.renderer.assemble(bases, exposure_s)
         cached = getattr(bases, "_frame_gains", None)
         if cached is None or cached[0] is not sensor:
             gains = {k: self._gains(bases.leds[k].luminaire.color_rgb, bases.leds[k].luminaire.spectrum)
@@ -287,7 +297,7 @@ class FrameRenderer:
             bases._frame_gains = cached
         cfa = sensor.cfa_tile() if sensor.colour else None
         return composite(bases, phases, exposure_s=exposure_s, ambient_phase_s=ambient_phase_s, gains=cached[1],
-                         ambient_gain=cached[2], cfa=cfa)
+                         ambient_gain=cached[2], cfa=cfa, step=step)
 
     def frame(self, bases: BasisSet, seed: int = 0, frame_index: int = 0, phases=None,
               exposure_s: float | None = None, extra_labels: dict | None = None,
@@ -320,10 +330,11 @@ class FrameRenderer:
         flicker = scene.ambient.flicker
         amb_phase = float(rng.uniform(0.0, flicker.period_s)) if flicker is not None else 0.0
         T = float(exposure_s) if exposure_s is not None else bases.camera.exposure_s
-        linear = self.linear_frame(bases, phases, T, amb_phase)
         auto = None
         if sensor.auto_exposure:
-            T, linear, auto = self._auto_expose(bases, phases, T, amb_phase, linear)
+            T, linear, auto = self._auto_expose(bases, phases, T, amb_phase)
+        else:
+            linear = self.linear_frame(bases, phases, T, amb_phase)
         cam = bases.camera if T == bases.camera.exposure_s else bases.camera.replace(exposure_s=T)
         axis = 0 if cam.rolling_axis == "rows" else 1
         raw = raw_codes(sensor, linear, T, rng, exact_regions=bases.windows, line_axis=axis)
@@ -367,7 +378,7 @@ class FrameRenderer:
             labels.update(extra_labels)
         return Frame(image, linear, labels, file_image(sensor, image), encoded)
 
-    def _auto_expose(self, bases: BasisSet, phases, T: float, amb_phase: float, linear: np.ndarray) -> tuple:
+    def _auto_expose(self, bases: BasisSet, phases, T: float, amb_phase: float) -> tuple:
         """Pick the exposure that brings the chosen percentile of the signal to the target fill of the well.
 
         Every pixel's signal grows with the exposure, so the percentile does too,
@@ -380,12 +391,13 @@ class FrameRenderer:
         s = self.scene.sensor
         lo, hi = s.auto_exposure_range_s
         target = s.auto_exposure_target * s.full_well_e
-        cache = {T: linear}
+        cache = {}
 
         def meter(t):
+            # Every third pixel (an odd step mixes the CFA sites) of the frame at exposure t.
             if t not in cache:
-                cache[t] = self.linear_frame(bases, phases, t, amb_phase)
-            sample = cache[t][::4, ::4].ravel()
+                cache[t] = self.linear_frame(bases, phases, t, amb_phase, step=3)
+            sample = cache[t].ravel()
             k = max(int(round(s.auto_exposure_percentile / 100.0 * (sample.size - 1))), 0)
             level = float(np.partition(sample, k)[k]) * s.electrons_per_unit(t)
             return math.log(max(level, 1e-30) / target)
@@ -419,8 +431,8 @@ class FrameRenderer:
                     fa = fa / 2
         info = {"metered_exposure_s": float(next(iter(cache))), "percentile": s.auto_exposure_percentile,
                 "target_fill": s.auto_exposure_target, "steps": steps, "exposure_s": T,
-                "metered_level_e": float(target * math.exp(f))}
-        return T, cache[T], info
+                "metered_level_e": float(target * math.exp(f)), "metered_pixels": "every third pixel"}
+        return T, self.linear_frame(bases, phases, T, amb_phase), info
 
 
 def render_frame(scene: Scene, pose: Pose, seed: int = 0, phases=None,

@@ -4,8 +4,8 @@
   black-subtracted signal raised to 1 / gamma.
 - ``raw``: the CFA mosaic as read (linear, with the pedestal), one channel.
 - ``rgb``: black subtraction, white balance on the mosaic (per CFA site, as an
-  ISP does before demosaicing), OpenCV's demosaicing (bilinear, VNG or
-  edge-aware) of the linear mosaic, gamma, quantisation; BGR channel order
+  ISP does before demosaicing), the tone curve (gamma or sRGB), OpenCV's
+  demosaicing (bilinear, VNG or edge-aware), quantisation; BGR channel order
   (OpenCV's, as :func:`vlp_sim.io.read_image` returns photos).
 
 JPEG output encodes that image at ``jpeg_quality`` and decodes it again: the
@@ -34,23 +34,52 @@ def site_map(p: SensorParams, shape: tuple, values) -> np.ndarray:
     return np.tile(t, ((H + 1) // 2, (W + 1) // 2))[:H, :W]
 
 
-def white_balance_gains(p: SensorParams, linear: np.ndarray) -> np.ndarray:
-    """R, G, B gains: the fixed ones, or grey-world (each channel's mean brought to green's)."""
-    if not p.auto_white_balance:
-        return np.asarray(p.white_balance_rgb, float)
+def white_balance_from_raw(p: SensorParams, raw: np.ndarray) -> np.ndarray:
+    """Grey-world gains from a raw mosaic: each channel's black-subtracted mean brought to green's."""
     tile = p.cfa_tile()
-    sub = linear[: linear.shape[0] // 2 * 2, : linear.shape[1] // 2 * 2]
-    means = np.zeros(3)
-    counts = np.zeros(3)
+    sub = raw[: raw.shape[0] // 2 * 2, : raw.shape[1] // 2 * 2]
+    sums, counts = np.zeros(3), np.zeros(3)
     for dy in (0, 1):
         for dx in (0, 1):
             c = tile[dy, dx]
-            means[c] += float(sub[dy::2, dx::2].mean())
+            sums[c] += float(sub[dy::2, dx::2].mean()) - p.black_level
             counts[c] += 1
-    means /= counts
+    means = sums / counts
     if means.min() <= 0:
         return np.ones(3)
     return means[1] / means
+
+
+_OFFSETS: dict = {}
+
+
+def _site_offsets(p: SensorParams, shape: tuple) -> np.ndarray:
+    """Per pixel, its CFA channel times the LUT's length: the row of the per-channel LUT it reads."""
+    key = (p.cfa, p.max_code, tuple(shape))
+    if key not in _OFFSETS:
+        if len(_OFFSETS) > 4:
+            _OFFSETS.clear()
+        tile = p.cfa_tile().astype(np.uint16) * np.uint16(p.max_code + 1)
+        H, W = shape
+        _OFFSETS[key] = np.tile(tile, ((H + 1) // 2, (W + 1) // 2))[:H, :W].copy()
+    return _OFFSETS[key]
+
+
+def code_lut(p: SensorParams, gains, out_max: int) -> np.ndarray:
+    """Per-channel table from a raw code to the output code: black level off, white balance, tone, scale.
+
+    Raw codes are integers, so the whole per-pixel chain before demosaicing is one
+    lookup, exact to the output's rounding.
+    """
+    codes = np.arange(p.max_code + 1, dtype=np.float64)
+    x = (codes - p.black_level) / float(p.max_code - p.black_level)
+    rows = []
+    for g in np.atleast_1d(gains):
+        y = np.clip(x * g, 0.0, 1.0).astype(np.float32)
+        tone(p, y)
+        rows.append(np.rint(y * out_max))
+    dtype = np.uint8 if out_max <= 255 else np.uint16
+    return np.clip(np.array(rows), 0, out_max).astype(dtype)
 
 
 def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -67,46 +96,39 @@ def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
     linear_out = p.gamma == 1.0 and p.tone_curve == "gamma"
     if p.output == "raw" or (p.output == "grey" and linear_out):
         return raw, info
-    full = float(p.max_code - p.black_level)
-    x = raw.astype(np.float32)
-    x -= np.float32(p.black_level)
-    x *= np.float32(1.0 / full)
     if p.output == "grey":
-        np.clip(x, 0.0, 1.0, out=x)
-        tone(p, x)
-        x *= np.float32(p.max_code)
-        np.rint(x, out=x)
-        return x.astype(raw.dtype), info
-    gains = white_balance_gains(p, x)
+        lut = code_lut(p, [1.0], p.max_code)[0]
+        return np.take(lut, raw), info
+    gains = white_balance_from_raw(p, raw) if p.auto_white_balance else np.asarray(p.white_balance_rgb, float)
     info["white_balance_rgb"] = [float(g) for g in gains]
-    if not np.allclose(gains, 1.0):
-        x *= site_map(p, x.shape, gains)
-    np.clip(x, 0.0, 1.0, out=x)
-    if p.demosaic == "vng":
-        # OpenCV's VNG takes 8-bit mosaics only.
-        mos = cv2.convertScaleAbs(x, alpha=255.0)
-        rgb = cv2.cvtColor(mos, _bayer_code(p)).astype(np.float32) * np.float32(1.0 / 255.0)
-    else:
-        mos = (x * np.float32(65535.0) + np.float32(0.5)).astype(np.uint16)
-        rgb = cv2.cvtColor(mos, _bayer_code(p)).astype(np.float32)
-        rgb *= np.float32(1.0 / 65535.0)
-    tone(p, rgb)
-    if p.out_max == 255:
-        return cv2.convertScaleAbs(rgb, alpha=255.0), info
-    rgb *= np.float32(p.out_max)
-    np.rint(rgb, out=rgb)
-    return rgb.astype(np.uint16), info
+    # Black level, white balance per CFA site (as an ISP does before demosaicing) and
+    # the tone curve, by lookup; then OpenCV's demosaicing of the toned mosaic (a
+    # third of the work of toning three demosaiced channels; flat colours are exact,
+    # a stripe's edge is interpolated in toned values).
+    eight = p.out_max == 255 and p.demosaic != "vng" or p.demosaic == "vng"
+    depth = 255 if eight else 65535
+    lut = code_lut(p, gains, depth).ravel()
+    idx = raw.astype(np.uint16) + _site_offsets(p, raw.shape)
+    mos = np.take(lut, idx)
+    rgb = cv2.cvtColor(mos, _bayer_code(p))
+    if eight and p.out_max == 255:
+        return rgb, info
+    if eight:  # VNG (8-bit only) into a 16-bit file
+        return (rgb.astype(np.float32) * np.float32(p.out_max / 255.0) + np.float32(0.5)).astype(np.uint16), info
+    if p.out_max == 65535:
+        return rgb, info
+    return (rgb.astype(np.float32) * np.float32(p.out_max / 65535.0) + np.float32(0.5)).astype(np.uint16), info
 
 
 def tone(p: SensorParams, x: np.ndarray) -> np.ndarray:
     """Apply the tone curve in place to a linear signal in [0, 1]."""
     if p.tone_curve == "srgb":
-        low = x <= 0.0031308
-        lo_vals = x[low] * np.float32(12.92)
+        low = x * np.float32(12.92)
         np.power(x, np.float32(1.0 / 2.4), out=x)
         x *= np.float32(1.055)
         x -= np.float32(0.055)
-        x[low] = lo_vals
+        # Below the knee (linear 0.0031308, toned 0.04045) the curve is linear.
+        np.copyto(x, low, where=low < np.float32(0.04045))
     elif p.gamma != 1.0:
         np.power(x, np.float32(1.0 / p.gamma), out=x)
     return x
@@ -130,4 +152,4 @@ def jpeg_round_trip(image: np.ndarray, quality: int) -> tuple[np.ndarray, bytes]
     return cv2.imdecode(buf, flag), data
 
 
-__all__ = ["process", "tone", "site_map", "white_balance_gains", "file_image", "jpeg_round_trip"]
+__all__ = ["process", "tone", "code_lut", "site_map", "white_balance_from_raw", "file_image", "jpeg_round_trip"]

@@ -518,7 +518,8 @@ def line_weights(leds, camera: Camera, phases, exposure_s: float | None = None, 
 
 
 def composite(bases: BasisSet, phases, out: np.ndarray | None = None, exposure_s: float | None = None,
-              ambient_phase_s: float = 0.0, gains: dict | None = None, ambient_gain=None, cfa=None) -> np.ndarray:
+              ambient_phase_s: float = 0.0, gains: dict | None = None, ambient_gain=None, cfa=None,
+              step: int = 1) -> np.ndarray:
     """The rolling-shutter frame (linear radiance at each pixel's channel) from a pose's bases.
 
     Parameters
@@ -540,80 +541,114 @@ def composite(bases: BasisSet, phases, out: np.ndarray | None = None, exposure_s
         Channel gains of the ambient basis.
     cfa : (2, 2) int array, optional
         CFA tile (channel index per site) for a colour sensor.
+    step : int
+        Return only every ``step``-th pixel along both axes: a meter's sample (an
+        odd step mixes the CFA sites; the smooth reflections are placed within a
+        fraction of a sample).
 
     Returns
     -------
-    (H, W) float32 array
+    (H, W) float32 array (``(ceil(H / step), ceil(W / step))`` with ``step``)
     """
     cam = bases.camera
     T = cam.exposure_s if exposure_s is None else exposure_s
     weights = line_weights(bases.leds, cam, phases, T, bases.slot_bases.keys())
     n_lines = cam.n_lines
-    flick = bases.ambient_basis
     w_amb = (bases.flicker.row_weights(cam.line_start_times(), T, ambient_phase_s) if bases.flicker is not None
              else np.ones(n_lines))
     axis = 0 if cam.rolling_axis == "rows" else 1
     chans = [None] if cfa is None else [0, 1, 2]
-
-    def gain(g, c):
-        if g is None:
-            return 1.0
-        if c is None:
-            return float(np.mean(g)) if np.ndim(g) else float(g)
-        return float(np.asarray(g, float).reshape(-1)[c]) if np.ndim(g) else float(g)
-
-    terms = [(flick, w_amb, ambient_gain)] + [(b, weights[k], (gains or {}).get(k)) for k, b in
-                                              bases.slot_bases.items()]
+    terms = [(bases.ambient_basis, w_amb, ambient_gain)] + [(b, weights[k], (gains or {}).get(k))
+                                                           for k, b in bases.slot_bases.items()]
     H, W = cam.height, cam.width
+    hs, ws = -(-H // step), -(-W // step)
     if out is None:
-        out = np.empty((H, W), np.float32)
+        out = np.empty((hs, ws), np.float32)
+
+    def line(w):
+        return w[:, None] if axis == 0 else w[None, :]
+
     if bases.grid is None:
         # Reference path: whole images.
         out[:] = 0.0
         for c in chans:
             acc = np.zeros((H, W), np.float32)
             for b, w, g in terms:
-                ww = (w * gain(g, c)).astype(np.float32)
-                acc += (ww[:, None] if axis == 0 else ww[None, :]) * b.full
-            _put_channel(out, acc, c, cfa)
+                acc += line((w * _gain(g, c)).astype(np.float32)) * b.full
+            _put_channel(out, acc[::step, ::step], c, cfa, step)
+        _add_windows(out, bases, weights, gains, cfa, axis, step)
         return out
     grid = bases.grid
+    # A sampled frame needs only every step-th line of the grid.
+    lsel = slice(None, None, step if step > 1 else None)
     for c in chans:
         acc = None
         for b, w, g in terms:
             if b.smooth is None:
                 continue
-            ww = (w * gain(g, c)).astype(np.float32)
-            term = (ww[:, None] if axis == 0 else ww[None, :]) * b.smooth
+            sm = b.smooth[lsel] if axis == 0 else b.smooth[:, lsel]
+            term = line((w[lsel] * _gain(g, c)).astype(np.float32)) * sm
             if acc is None:
                 acc = term
             else:
                 acc += term
         if acc is None:
             acc = np.zeros(grid.shape, np.float32)
-        if c is None:
+        if step == 1 and c is None:
             cv2.resize(acc, (W, H), dst=out, interpolation=cv2.INTER_LINEAR)
+        elif step == 1:
+            # Interpolate each channel only on the lines that hold its sites.
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    if cfa[dy, dx] != c:
+                        continue
+                    if axis == 0:
+                        part = cv2.resize(acc[dy::2], (W, acc[dy::2].shape[0]), interpolation=cv2.INTER_LINEAR)
+                        out[dy::2, dx::2] = part[:, dx::2]
+                    else:
+                        part = cv2.resize(acc[:, dx::2], (acc[:, dx::2].shape[1], H), interpolation=cv2.INTER_LINEAR)
+                        out[dy::2, dx::2] = part[dy::2]
         else:
-            _put_channel(out, grid.upsample(acc), c, cfa)
+            # A meter's sample: the reflections are interpolated straight onto the coarse grid
+            # (within a third of a sample of the exact pixels); the direct images below are exact.
+            _put_channel(out, cv2.resize(acc, (ws, hs), interpolation=cv2.INTER_LINEAR), c, cfa, step)
     vig = grid.vignetting_full(cam)
     if vig is not None:
         # Vignetting of the reflections, per pixel (the direct images below carry their own).
-        out *= vig
+        out *= vig[::step, ::step]
+    _add_windows(out, bases, weights, gains, cfa, axis, step)
+    return out
+
+
+def _gain(g, c) -> float:
+    """Gain of channel ``c`` (None: grey) from a number or an (R, G, B) triple."""
+    if g is None:
+        return 1.0
+    if c is None:
+        return float(np.mean(g)) if np.ndim(g) else float(g)
+    return float(np.asarray(g, float).reshape(-1)[c]) if np.ndim(g) else float(g)
+
+
+def _add_windows(out, bases, weights, gains, cfa, axis, step) -> None:
+    """Add each luminaire's direct image, weighted line by line, to ``out`` (every ``step``-th pixel)."""
     for k, b in bases.slot_bases.items():
         if b.direct is None:
             continue
         x0, y0, x1, y1 = b.window
+        oy, ox = (-y0) % step, (-x0) % step
+        d = b.direct[oy::step, ox::step]
+        if d.size == 0:
+            continue
         w = weights[k]
         g = (gains or {}).get(k)
-        d = b.direct
+        ww = (w[y0 + oy:y1:step] if axis == 0 else w[x0 + ox:x1:step]).astype(np.float32)
+        ww = ww[:, None] if axis == 0 else ww[None, :]
         if cfa is None:
-            ww = (w[y0:y1] if axis == 0 else w[x0:x1]).astype(np.float32) * np.float32(gain(g, None))
-            out[y0:y1, x0:x1] += (ww[:, None] if axis == 0 else ww[None, :]) * d
+            term = ww * np.float32(_gain(g, None)) * d
         else:
-            sg = _window_site_gains(cfa, b.window, g)
-            ww = (w[y0:y1] if axis == 0 else w[x0:x1]).astype(np.float32)
-            out[y0:y1, x0:x1] += (ww[:, None] if axis == 0 else ww[None, :]) * d * sg
-    return out
+            term = ww * d * _window_site_gains(cfa, b.window, g)[oy::step, ox::step]
+        i0, j0 = (y0 + oy) // step, (x0 + ox) // step
+        out[i0:i0 + d.shape[0], j0:j0 + d.shape[1]] += term
 
 
 def _window_site_gains(cfa: np.ndarray, window: tuple, g) -> np.ndarray:
@@ -626,10 +661,17 @@ def _window_site_gains(cfa: np.ndarray, window: tuple, g) -> np.ndarray:
     return np.tile(t, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
 
 
-def _put_channel(out: np.ndarray, img: np.ndarray, c, cfa) -> None:
+def _put_channel(out: np.ndarray, img: np.ndarray, c, cfa, step: int = 1) -> None:
+    """Write channel ``c`` of a (sampled) image into the sites of ``out`` that hold it."""
     if c is None:
         out[:] = img
         return
+    if step % 2 == 0:
+        # Every sample sits on site (0, 0).
+        if cfa[0, 0] == c:
+            out[:] = img
+        return
+    # An odd step keeps the sites' parity: sample (i, j) sits on site (i % 2, j % 2).
     for dy in (0, 1):
         for dx in (0, 1):
             if cfa[dy, dx] == c:

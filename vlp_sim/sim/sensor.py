@@ -272,6 +272,17 @@ def fixed_pattern(p: SensorParams, shape: tuple) -> tuple:
 
 
 _WORK = threading.local()
+_SCALED: dict = {}
+
+
+def _scaled(p: SensorParams, gain_map: np.ndarray, k: np.float32) -> np.ndarray:
+    """``gain_map * k``, kept for the last few exposures (the PRNU map times the system gain)."""
+    key = (p.prnu, p.fixed_pattern_seed, gain_map.shape, float(k))
+    if key not in _SCALED:
+        if len(_SCALED) > 4:
+            _SCALED.clear()
+        _SCALED[key] = (gain_map * k).astype(np.float32)
+    return _SCALED[key]
 
 
 def _buffers(shape: tuple, n: int) -> list:
@@ -297,7 +308,7 @@ def gaussian_fill(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def _bloom(e: np.ndarray, p: SensorParams, line_axis: int) -> None:
+def _bloom_region(e: np.ndarray, p: SensorParams, line_axis: int) -> None:
     """Spill a share of the charge above full well to the neighbours along the readout direction (in place)."""
     fw = np.float32(p.full_well_e)
     over = e > fw
@@ -320,6 +331,21 @@ def _bloom(e: np.ndarray, p: SensorParams, line_axis: int) -> None:
     spill = cv2.filter2D(excess, -1, kernel, borderType=cv2.BORDER_CONSTANT)
     np.minimum(sub, fw, out=sub)
     sub += spill
+
+
+def _bloom(e: np.ndarray, p: SensorParams, line_axis: int, regions=None) -> None:
+    """Blooming: in the LED windows (where charge can overflow), then wherever else the well still overflows."""
+    reach = int(math.ceil(6 * p.blooming_length_px)) + 1
+    H, W = e.shape
+    for (x0, y0, x1, y1) in regions or []:
+        # Widen along the readout direction so the spill stays inside the region.
+        if line_axis == 0:
+            y0, y1 = max(y0 - reach, 0), min(y1 + reach, H)
+        else:
+            x0, x1 = max(x0 - reach, 0), min(x1 + reach, W)
+        _bloom_region(e[y0:y1, x0:x1], p, line_axis)
+    if float(e.max()) > p.full_well_e:
+        _bloom_region(e, p, line_axis)
 
 
 def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.random.Generator,
@@ -360,15 +386,14 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
     if prnu is None:
         np.multiply(np.asarray(radiance, np.float32), k, out=e)
     else:
-        np.multiply(np.asarray(radiance, np.float32), prnu, out=e)
-        e *= k
+        np.multiply(np.asarray(radiance, np.float32), _scaled(p, prnu, k), out=e)
     if p.dark_current_e:
         e += np.float32(p.dark_current_e)
     s = np.float32(p.read_noise_e)
     if p.shot_noise and p.shot_noise_model == "exact":
         out[:] = rng.poisson(e)
         if p.blooming:
-            _bloom(out, p, line_axis)
+            _bloom(out, p, line_axis, exact_regions)
         if s > 0:
             out += gaussian_fill(g, rng) * s
     elif p.shot_noise:
@@ -387,11 +412,11 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         for (x0, y0, x1, y1) in exact_regions or []:
             out[y0:y1, x0:x1] = rng.poisson(e[y0:y1, x0:x1]) + g[y0:y1, x0:x1] * s
         if p.blooming:
-            _bloom(out, p, line_axis)
+            _bloom(out, p, line_axis, exact_regions)
     else:
         out[:] = e
         if p.blooming:
-            _bloom(out, p, line_axis)
+            _bloom(out, p, line_axis, exact_regions)
         if s > 0:
             out += gaussian_fill(g, rng) * s
     if dsnu is not None:
