@@ -51,8 +51,8 @@ def test_face_area_matches_analytic(paper_scene, lum, diameter, area):
     assert cov.sum() * (d / cam.fx) ** 2 == pytest.approx(area, rel=0.005)
 
 
-@pytest.mark.parametrize("lum", [s[0] for s in SHAPES] + [Luminaire(profile="peaked", peak_sigma=0.4)],
-                         ids=["disc", "rect", "ring", "superellipse", "rect_yaw30", "peaked"])
+@pytest.mark.parametrize("lum", [s[0] for s in SHAPES],
+                         ids=["disc", "rect", "ring", "superellipse", "rect_yaw30"])
 def test_rasterised_face_matches_mitsuba(paper_scene, lum):
     """The rasteriser's face agrees with Mitsuba's render of the same face mesh (reference path, max_depth 1).
 

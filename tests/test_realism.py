@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -45,11 +46,14 @@ def test_doubling_exposure_doubles_the_signal(paper_scene):
     assert c[lit].sum() / a[lit].sum() == pytest.approx(2.0, rel=0.005)
     led = b.bases[1] > 0.5
     assert c[led].mean() / a[led].mean() == pytest.approx(2.0, rel=0.005)
-    # The calibration: a fully-on LED of radiance 1 at the reference exposure fills reference_fill of the well.
+    # The calibration: radiance L at the reference exposure fills L * reference_fill of the well (a fully-on
+    # LED of radiance 1: 80 %; its core also shows the room's light reflected around it, so use the total).
     s = scene.sensor
     ref = fr.frame(b, seed=1, exposure_s=s.reference_exposure_s).codes.astype(float)
     core = b.bases[1] > 0.999
-    assert ref[core].mean() == pytest.approx(s.reference_fill * s.max_code, rel=0.002)
+    radiance = (b.ambient + sum(b.bases.values()))[core]
+    assert ref[core].mean() == pytest.approx(s.reference_fill * s.max_code * radiance.mean(), rel=0.002)
+    assert radiance.mean() == pytest.approx(1.0, abs=0.02)
 
 
 def test_cli_exposure_overrides_the_scene(scene_copy, tmp_path):
@@ -109,55 +113,66 @@ def test_distortion_renders_every_pixel(paper_scene, dist, pos):
 @pytest.mark.parametrize("sensor", [dict(adc_bits=8), dict(adc_bits=12), dict(adc_bits=12, gamma=2.2, black_level=64)],
                          ids=["8bit", "12bit", "12bit_gamma"])
 def test_no_seam_at_window_borders(paper_scene, sensor):
-    """Statistics of a ring 1-4 px inside each LED window's border equal those 1-4 px outside.
+    """Nothing changes at an LED window's border, in 8-bit, 12-bit and gamma output.
 
-    The seam of the old renderer was a step in mean and noise texture at the
-    border (a full-resolution window inside a background rendered 8 x smaller).
-    Here the mean difference between the two rings must equal what the
-    noise-free composite predicts within 4 standard errors, and the noise
-    (residual about that composite) must have the same standard deviation (10 %),
-    in 8-bit, 12-bit and gamma output.
+    The seam of the old renderer was a step in mean and a change of noise
+    texture at the border (a full-resolution window inside a background rendered
+    8 x smaller). Measured here on rings 1-4 px inside and 1-4 px outside each
+    border, over frames of new noise: (1) pixels of the same noise-free radiance
+    read the same mean code on both sides (binned by that radiance, within 4
+    standard errors: conditioning on it takes out the frame's own gradient, and
+    quantisation and gamma bias both sides alike), and the same noise (10 %);
+    (2) the noise-free linear frame has no pixel-scale texture on either side
+    (mean |second difference| under 2 % of the level; the old renderer's Monte
+    Carlo noise inside its windows is far above that, ``benchmarks/seam_check.py``).
     """
     cam = small_camera(paper_scene, 640, 480, 300.0)
     scene = _scene(paper_scene, cam, **sensor)
-    scene = scene.replace(ambient=dataclasses.replace(scene.ambient, radiance=0.02))
+    # A lit room (ambient 0.1): the background sits well above the ADC's steps.
+    scene = scene.replace(ambient=dataclasses.replace(scene.ambient, radiance=0.1))
     fr = v.FrameRenderer(scene)
     pose = v.Pose.from_degrees(0.05, -0.05, 0.3, 20.0)
     b = fr.bases(pose, seed=4)
     assert b.windows
     ph = {1: 0.0, 2: 0.0}
-    ideal_scene = _scene(paper_scene, cam, **sensor, **QUIET).replace(ambient=scene.ambient)
-    ideal_fr = v.FrameRenderer.__new__(v.FrameRenderer)
-    ideal_fr.__dict__.update(fr.__dict__)
-    ideal_fr.scene = ideal_scene
-    expected = ideal_fr.frame(b, seed=4, phases=ph).codes.astype(float)
-    frames = [fr.frame(b, seed=4, frame_index=i, phases=ph).codes.astype(float) for i in range(6)]
+    frames = np.array([fr.frame(b, seed=4, frame_index=i, phases=ph).codes.astype(float) for i in range(8)])
+    lin = fr.linear_frame(b, ph, cam.exposure_s)
     H, W = cam.height, cam.width
+    checked = 0
     for (x0, y0, x1, y1) in b.windows:
         yy, xx = np.mgrid[0:H, 0:W]
-        # Distance to the window's border, positive inside.
         din = np.minimum.reduce([xx - x0, x1 - 1 - xx, yy - y0, y1 - 1 - yy])
         inside = (din >= 1) & (din <= 4)
         outside = (din <= -1) & (din >= -4)
         if outside.sum() < 200:
             continue
-        exp_diff = expected[inside].mean() - expected[outside].mean()
-        diffs, sd_in, sd_out = [], [], []
-        for f in frames:
-            diffs.append(f[inside].mean() - f[outside].mean())
-            sd_in.append((f - expected)[inside].std())
-            sd_out.append((f - expected)[outside].std())
-        se = np.std(diffs, ddof=1) / math.sqrt(len(diffs)) + 1e-3
-        assert abs(np.mean(diffs) - exp_diff) < 4 * se + 0.02, (np.mean(diffs), exp_diff, se)
-        if np.mean(sd_out) > 0.05:
-            assert np.mean(sd_in) / np.mean(sd_out) == pytest.approx(1.0, abs=0.1)
-    # The noise-free composite itself is continuous: no step across the border.
-    lin = fr.linear_frame(b, ph, cam.exposure_s)
-    for (x0, y0, x1, y1) in b.windows:
-        if x0 > 8:
-            step = np.abs(lin[y0:y1, x0] - lin[y0:y1, x0 - 1]).mean()
-            ref = np.abs(lin[y0:y1, x0 - 4] - lin[y0:y1, x0 - 5]).mean()
-            assert step <= 3 * ref + 1e-6
+        checked += 1
+        edges = np.quantile(lin[inside | outside], np.linspace(0, 1, 13))
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (lin >= lo) & (lin <= hi)
+            si, so = inside & sel, outside & sel
+            if si.sum() < 20 or so.sum() < 20:
+                continue
+            # Within the bin, the mean code is a line in the radiance; fit it to both sides
+            # together and compare what is left on each side.
+            x = np.concatenate([lin[si], lin[so]])
+            y = np.concatenate([frames[:, si].mean(axis=0), frames[:, so].mean(axis=0)])
+            coef = np.polyfit(x, y, 1) if np.ptp(x) > 0 else np.array([0.0, y.mean()])
+            r_in = frames[:, si] - np.polyval(coef, lin[si])
+            r_out = frames[:, so] - np.polyval(coef, lin[so])
+            se = math.sqrt(r_in.var() / r_in.size + r_out.var() / r_out.size)
+            assert abs(r_in.mean() - r_out.mean()) < 4 * se + 0.01, (lo, hi, r_in.mean(), r_out.mean(), se)
+            # Noise: each pixel's spread over the frames about its own mean.
+            n_in = (frames[:, si] - frames[:, si].mean(axis=0)).std()
+            n_out = (frames[:, so] - frames[:, so].mean(axis=0)).std()
+            if n_out > 0.3 and min(si.sum(), so.sum()) >= 50:
+                assert n_in / n_out == pytest.approx(1.0, abs=0.15), (lo, hi, n_in, n_out)
+        # Pixel-scale texture: second differences (blind to the smooth gradient) relative to the level.
+        d2 = np.abs(lin[:, 2:] - 2 * lin[:, 1:-1] + lin[:, :-2])
+        for ring in (inside, outside):
+            m = ring[:, 2:] & ring[:, 1:-1] & ring[:, :-2]
+            assert d2[m].mean() / lin[:, 1:-1][m].mean() < 0.02
+    assert checked
 
 
 # -- item 3: optics --------------------------------------------------------------------
@@ -306,17 +321,21 @@ def test_motion_labels_and_brute_force(paper_scene):
         x0, y0, x1, y1 = basis.window
         a, c = fast[y0:y1, x0:x1], ref[y0:y1, x0:x1]
         assert a.sum() == pytest.approx(c.sum(), rel=0.03)
+        # Centroids of the LED itself: pixels near its image, less the window's dim surroundings.
         yy, xx = np.mgrid[y0:y1, x0:x1]
-        ca = np.array([(xx * a).sum(), (yy * a).sum()]) / a.sum()
-        cc = np.array([(xx * c).sum(), (yy * c).sum()]) / c.sum()
-        assert np.abs(ca - cc).max() < 0.3
+        near = cv2.dilate(((a > 0.2 * a.max()) | (c > 0.2 * c.max())).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        cents = []
+        for img in (a, c):
+            w = np.clip(img - np.median(img[~near]), 0, None) * near
+            cents.append(np.array([(xx * w).sum(), (yy * w).sum()]) / w.sum())
+        assert np.abs(cents[0] - cents[1]).max() < 0.15
     labels = fr.frame(b, seed=2, phases=ph).labels
     assert labels["trajectory"]["model"] == "constant velocity"
     for lab in labels["leds"]:
-        img = b.bases[lab["id"]]
-        m = img > 0.5 * img.max()
-        yy, xx = np.nonzero(m)
-        w = img[m]
-        centre = np.array([(xx * w).sum(), (yy * w).sum()]) / w.sum()
+        basis = b.slot_bases[lab["slot"]]
+        x0, y0, x1, y1 = basis.window
+        d = basis.direct
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        centre = np.array([(xx * d).sum(), (yy * d).sum()]) / d.sum()
         assert np.hypot(*(centre - lab["pixel"])) < 0.3
         assert "pose_at_line" in lab

@@ -337,7 +337,7 @@ class FrameRenderer:
             linear = self.linear_frame(bases, phases, T, amb_phase)
         cam = bases.camera if T == bases.camera.exposure_s else bases.camera.replace(exposure_s=T)
         axis = 0 if cam.rolling_axis == "rows" else 1
-        raw = raw_codes(sensor, linear, T, rng, exact_regions=bases.windows, line_axis=axis)
+        raw = raw_codes(sensor, linear, T, rng, exact_regions=None, bloom_regions=bases.windows, line_axis=axis)
         image, isp_info = process(sensor, raw)
         encoded = None
         if sensor.jpeg_quality:

@@ -4,12 +4,11 @@ This module is the one place that knows Mitsuba's camera frame (+x = image
 left, +y = image up) and its film coordinates (pixel i covers [i, i + 1));
 everything outside it uses the OpenCV convention of :mod:`vlp_sim.sim.camera`.
 
-Every luminaire's face is a triangle mesh built here (its shape, its emission
-profile as per-vertex radiance), all merged into one Mitsuba mesh: the
-number of Mitsuba emitters, and so the cost of tracing a render, stays the
-same in a 400-luminaire hall as in a two-LED rig. Mitsuba supplies the room's
+Every luminaire's face is a triangle mesh built here (its shape) with a
+uniform emitter of the real face's flux. Mitsuba supplies the room's
 reflections (and the reference path's whole images); the fast path takes the
-face as the camera sees it from :mod:`vlp_sim.sim.raster`.
+face as the camera sees it, profile and angular pattern included, from
+:mod:`vlp_sim.sim.raster`.
 """
 from __future__ import annotations
 
@@ -20,7 +19,7 @@ import numpy as np
 
 from ..errors import VlpSimError
 from .camera import Camera, Pose
-from .luminaire import face_area_m2, face_mesh, flux_factor, flux_radiance
+from .luminaire import face_area_m2, face_mesh, flux_radiance
 from .scene import Led, Scene
 
 
@@ -50,109 +49,83 @@ FINE_SEGMENTS, COARSE_SEGMENTS, FINE_MESH_MAX = 64, 16, 64
 
 
 def led_mesh(led: Led, segments: int = FINE_SEGMENTS) -> tuple:
-    """``(vertices, faces, radiance)`` of one luminaire's face: radiance in scene units, fully on.
+    """``(vertices (V, 3) m, faces (F, 3))`` of one luminaire's face, facing down."""
+    A, B = led.half_sizes_m
+    V, F, _ = face_mesh(led.luminaire, led.position_m, A, B, segments)
+    return V.astype(np.float32), F
 
-    The profile is in the vertices' values; the angular pattern, which an area
-    emitter cannot have, enters as its flux factor (a Lambertian face of the same
-    flux; :func:`vlp_sim.sim.luminaire.flux_factor`), and the radiance is scaled by
-    the ratio of the true face's area to the polygon's, so the flux is exact.
+
+def emitter_radiance(led: Led, segments: int = FINE_SEGMENTS) -> float:
+    """Radiance of the uniform Lambertian emitter that stands for the face in Mitsuba (fully on).
+
+    Mitsuba 3.9's area emitters are uniform (a ``mesh_attribute`` radiance is
+    seen by camera rays but not by next-event estimation, which then misses the
+    light), so the face emits the mean of its profile, times its angular
+    pattern's flux factor, times the true face's area over the polygon's: the
+    same flux as the real face (:func:`vlp_sim.sim.luminaire.flux_radiance`).
     """
     A, B = led.half_sizes_m
-    V, F, rel = face_mesh(led.luminaire, led.position_m, A, B, segments)
+    V, F = led_mesh(led, segments)
     a = V[F[:, 1]] - V[F[:, 0]]
     b = V[F[:, 2]] - V[F[:, 0]]
     poly = 0.5 * float(np.abs(np.cross(a, b)[:, 2]).sum())
     scale = face_area_m2(led.luminaire, A, B) / poly if poly > 0 else 1.0
-    return V, F, rel * (led.radiance * led.luminaire.dimming * flux_factor(led.luminaire) * scale)
+    return flux_radiance(led.luminaire, led.radiance, A, B) * scale
 
 
 @dataclass
 class LuminaireMeshes:
-    """Every luminaire's face in one triangle mesh, and where each one's vertices lie in it.
+    """Each luminaire's face as a triangle mesh (coarser outlines in large scenes).
 
     Attributes
     ----------
-    vertices : (V, 3) float32
-    faces : (F, 3) uint32
-    radiance : (V,) float32
-        Fully-on radiance at each vertex (scene units).
-    starts : (n + 1,) int
-        Luminaire k owns vertices ``starts[k]:starts[k + 1]``.
+    meshes : list of (vertices (V, 3) float32, faces (F, 3) uint32)
+    radiance : list of float
+        Radiance of each one's uniform emitter, fully on.
+    slot_radiance : list of float
+        The same for the full-detail mesh the slot emitter takes.
     slot_vertices, slot_faces : int
-        The largest single luminaire mesh (the budget of the switchable slot).
+        The largest single luminaire mesh at full detail (the budget of the switchable slot).
     """
 
-    vertices: np.ndarray
-    faces: np.ndarray
-    radiance: np.ndarray
-    starts: np.ndarray
+    meshes: list
+    radiance: list
     slot_vertices: int
     slot_faces: int
-
-    def per_vertex(self, power) -> np.ndarray:
-        """Vertex radiances with luminaire k at ``power[k]`` (0-1)."""
-        counts = np.diff(self.starts)
-        return (self.radiance * np.repeat(np.asarray(power, np.float32), counts)).astype(np.float32)
+    slot_radiance: list
 
 
 def luminaire_meshes(leds) -> LuminaireMeshes:
-    """Merge every luminaire's face into one mesh (coarser outlines in large scenes)."""
-    vs, fs, rs, starts = [], [], [], [0]
-    nv = 0
-    max_v = max_f = 0
+    """Every luminaire's face mesh and emitter radiance."""
     seg = FINE_SEGMENTS if len(leds) <= FINE_MESH_MAX else COARSE_SEGMENTS
+    meshes, rad, slot_rad = [], [], []
+    max_v = max_f = 0
     for led in leds:
-        V, F, R = led_mesh(led, seg)
-        vs.append(V)
-        fs.append(F + nv)
-        rs.append(R)
-        nv += len(V)
-        starts.append(nv)
-        Vf, Ff, _ = (V, F, R) if seg == FINE_SEGMENTS else led_mesh(led, FINE_SEGMENTS)
+        meshes.append(led_mesh(led, seg))
+        rad.append(emitter_radiance(led, seg))
+        slot_rad.append(rad[-1] if seg == FINE_SEGMENTS else emitter_radiance(led, FINE_SEGMENTS))
+        Vf, Ff = led_mesh(led, FINE_SEGMENTS)
         max_v, max_f = max(max_v, len(Vf)), max(max_f, len(Ff))
-    return LuminaireMeshes(np.concatenate(vs).astype(np.float32), np.concatenate(fs).astype(np.uint32),
-                           np.concatenate(rs).astype(np.float32), np.array(starts), max_v, max_f)
+    return LuminaireMeshes(meshes, rad, max_v, max_f, slot_rad)
 
 
-def slot_arrays(led: Led, n_vertices: int, n_faces: int, power: float = 1.0) -> tuple:
+def slot_arrays(led: Led, n_vertices: int, n_faces: int) -> tuple:
     """One luminaire's mesh padded to the slot's budget (extra triangles degenerate), just below its face."""
-    V, F, R = led_mesh(led, FINE_SEGMENTS)
+    V, F = led_mesh(led, FINE_SEGMENTS)
     Vs = np.zeros((n_vertices, 3), np.float32)
-    Vs[:len(V)] = V - np.array([0.0, 0.0, SLOT_OFFSET_M])
+    Vs[:len(V)] = V - np.array([0.0, 0.0, SLOT_OFFSET_M], np.float32)
     Vs[len(V):] = Vs[0]
     Fs = np.zeros((n_faces, 3), np.uint32)
     Fs[:len(F)] = F
-    Rs = np.zeros(n_vertices, np.float32)
-    Rs[:len(V)] = R * power
-    return Vs, Fs, Rs
+    return Vs, Fs
 
 
-def attribute_channels(mi) -> int:
-    """Channels of a radiance attribute: one in monochrome variants, three (grey RGB) otherwise."""
-    return 1 if "mono" in mi.variant() else 3
-
-
-def per_vertex_radiance(mi) -> bool:
-    """Whether faces carry per-vertex radiance (one merged mesh) or one uniform emitter each.
-
-    Mitsuba 3.9's ``scalar_*`` variants crash on a ``mesh_attribute`` emitter of a
-    mesh built in Python; there (the fallback without LLVM) each luminaire is its own
-    mesh with a uniform emitter of the face's flux. Scalar variants trace no
-    kernels, so their cost does not grow with the number of emitters anyway.
-    """
-    return not mi.variant().startswith("scalar")
-
-
-def _mesh(mi, dr, name: str, V, F, bsdf, emitter=None, radiance=None):
+def _mesh(mi, name: str, V, F, bsdf, emitter=None):
     props = mi.Properties()
     props["bsdf"] = bsdf
     if emitter is not None:
         props["emitter"] = emitter
     mesh = mi.Mesh(name, len(V), len(F), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
-    if radiance is not None:
-        ch = attribute_channels(mi)
-        vals = np.repeat(np.asarray(radiance, np.float32)[:, None], ch, axis=1)
-        mesh.add_attribute("vertex_radiance", ch, vals.ravel().tolist())
     mp = mi.traverse(mesh)
     mp["vertex_positions"] = type(mp["vertex_positions"])(np.asarray(V, np.float32).ravel())
     mp["faces"] = type(mp["faces"])(np.asarray(F, np.uint32).ravel())
@@ -163,22 +136,23 @@ def _mesh(mi, dr, name: str, V, F, bsdf, emitter=None, radiance=None):
 def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes | None = None) -> dict:
     """The Mitsuba scene (no sensor) as a dict for ``mi.load_dict``.
 
-    Every luminaire's face is in one mesh ``lums`` (:func:`luminaire_meshes`): the
-    number of emitters, and with it the cost of a render, does not grow with the
-    building. Two kinds:
+    Two kinds:
 
-    - ``"vis"``: ``lums`` emits, each vertex at the radiance it is given
-      (``lums.vertex_radiance``), and the ceiling (``ceiling``) carries the ambient
-      light's emitter in a lit room. For the ambient basis (luminaires out of view
-      at their mean output) and the reference path (any state).
-    - ``"hid"``: the ceiling a plain reflector, and one switchable emitter ``slot``
-      (moved onto the luminaire being rendered, just below its face) lights the
-      room: the reflection basis of one luminaire. Mitsuba's ``hide_emitters`` ends
-      camera paths on any emitting shape, so nothing else in this scene emits.
+    - ``"vis"``: luminaire k's face is the mesh ``lum_<k>`` with a uniform emitter
+      (switched by ``lum_<k>.emitter.radiance.value``), and the ceiling
+      (``ceiling``) carries the ambient light's emitter in a lit room. For the
+      ambient basis (luminaires out of view at their mean output) and the
+      reference path (any state).
+    - ``"hid"``: no face but one switchable emitter ``slot`` (moved onto the
+      luminaire being rendered, just below its face) lights the room, the ceiling
+      a plain reflector: the reflection basis of one luminaire. Mitsuba's
+      ``hide_emitters`` ends camera paths on any emitting shape, so nothing else
+      here emits; and with one emitter whatever the building, a render costs the
+      same in a 400-luminaire hall as in a two-LED rig. The other faces' dark
+      absorption (second order, in dim reflections) is left out of this basis.
 
     Occluder i is ``occ_<i>``.
     """
-    import drjit as dr
     import mitsuba as mi
 
     meshes = meshes or luminaire_meshes(scene.leds)
@@ -221,26 +195,13 @@ def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes 
             h = 0.5 * occ.size_m[2]
             d[f"occ_{i}"] = {"type": "cylinder", "p0": (c - [0, 0, h]).tolist(), "p1": (c + [0, 0, h]).tolist(),
                              "radius": 0.5 * occ.size_m[0], "bsdf": diffuse(occ.reflectance)}
-    black = mi.load_dict(diffuse(0.0))
-    pv = per_vertex_radiance(mi)
-    attr = ({"type": "area", "radiance": {"type": "mesh_attribute", "name": "vertex_radiance"}} if pv else
-            {"type": "area", "radiance": {"type": "uniform", "value": 0.0}})
-    if kind == "vis" and pv:
-        d["lums"] = _mesh(mi, dr, "lums", meshes.vertices, meshes.faces, black, mi.load_dict(attr),
-                          np.zeros(len(meshes.vertices), np.float32))
-    elif kind == "vis":
-        for k in range(len(meshes.starts) - 1):
-            a, b = meshes.starts[k], meshes.starts[k + 1]
-            sel = np.all((meshes.faces >= a) & (meshes.faces < b), axis=1)
-            d[f"lum_{k}"] = _mesh(mi, dr, f"lum_{k}", meshes.vertices[a:b], meshes.faces[sel] - a, black,
-                                  mi.load_dict(attr))
+    off = {"type": "area", "radiance": {"type": "uniform", "value": 0.0}}
+    if kind == "vis":
+        for k, (V, F) in enumerate(meshes.meshes):
+            d[f"lum_{k}"] = _mesh(mi, f"lum_{k}", V, F, mi.load_dict(diffuse(0.0)), mi.load_dict(off))
     else:
-        # No other faces here: moving the slot then rebuilds a handful of shapes, not the
-        # building's, and the dark faces' absorption (second order, in dim reflections)
-        # is left out of this basis.
-        Vs, Fs, Rs = slot_arrays(scene.leds[0], meshes.slot_vertices, meshes.slot_faces, 0.0)
-        d["slot"] = _mesh(mi, dr, "slot", Vs, Fs, mi.load_dict(diffuse(0.0)), mi.load_dict(attr),
-                          Rs if pv else None)
+        Vs, Fs = slot_arrays(scene.leds[0], meshes.slot_vertices, meshes.slot_faces)
+        d["slot"] = _mesh(mi, "slot", Vs, Fs, mi.load_dict(diffuse(0.0)), mi.load_dict(off))
     return d
 
 
@@ -295,11 +256,5 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
     })
 
 
-def emitter_radiance(led: Led) -> float:
-    """Radiance of the uniform Lambertian face of the same flux (fully on, scene units)."""
-    A, B = led.half_sizes_m
-    return flux_radiance(led.luminaire, led.radiance, A, B)
-
-
 __all__ = ["led_to_world", "led_mesh", "LuminaireMeshes", "luminaire_meshes", "slot_arrays", "SLOT_OFFSET_M",
-           "emitter_radiance", "attribute_channels", "per_vertex_radiance", "mitsuba_scene_dict", "mitsuba_sensor"]
+           "emitter_radiance", "mitsuba_scene_dict", "mitsuba_sensor"]

@@ -49,8 +49,7 @@ from .camera import Camera, Pose
 from .cull import Visibility, visibility
 from .grid import Grid, lowres_film, remap_to_grid, to_pinhole_full
 from .luminaire import face_area_m2
-from .mitsuba_scene import attribute_channels, emitter_radiance, luminaire_meshes, mitsuba_scene_dict, \
-    mitsuba_sensor, per_vertex_radiance, slot_arrays
+from .mitsuba_scene import luminaire_meshes, mitsuba_scene_dict, mitsuba_sensor, slot_arrays
 from .optics import apply_psf, gaussian_blur, vignetting_factor
 from .raster import exposure_samples_for, rasterize
 from .scene import Scene
@@ -151,12 +150,9 @@ def _state_key(on: dict, ambient: float) -> tuple:
     return tuple(sorted((k, round(float(v), 12)) for k, v in on.items() if v)), round(float(ambient), 12)
 
 
-def _assign(params, key: str, array: np.ndarray, channels: int = 1) -> None:
+def _assign(params, key: str, array: np.ndarray) -> None:
     """Set a flat Mitsuba buffer parameter from a NumPy array, in whatever type the variant uses."""
-    a = np.ascontiguousarray(array)
-    if channels > 1:
-        a = np.repeat(a.reshape(-1, 1), channels, axis=1)
-    params[key] = type(params[key])(a.ravel())
+    params[key] = type(params[key])(np.ascontiguousarray(array).ravel())
 
 
 class Renderer:
@@ -178,8 +174,6 @@ class Renderer:
 
         self._mi = mi
         self._dr = dr
-        self._channels = attribute_channels(mi)
-        self._per_vertex = per_vertex_radiance(mi)
         self._meshes = luminaire_meshes(scene.leds)
         # Two scenes (mitsuba_scene_dict): "vis", every face and the ceiling emitting as
         # told (ambient basis, reference path); "hid", one switchable emitter in front of
@@ -193,49 +187,44 @@ class Renderer:
         self._leds = scene.leds
         self._state = {"vis": None, "hid": None}
         self.face_areas = [face_area_m2(led.luminaire, *led.half_sizes_m) for led in scene.leds]
-        self.emitter_radiance = [emitter_radiance(led) for led in scene.leds]
+        self.emitter_radiance = list(self._meshes.radiance)
 
     # -- emitter switching ----------------------------------------------------------
     def _place(self, leds) -> None:
         """Move the luminaires to ``leds``' positions (e.g. a survey error)."""
-        if all(tuple(a.position_m) == tuple(b.position_m) for a, b in zip(leds, self._leds)):
-            self._leds = leds
+        moved = [k for k, (a, b) in enumerate(zip(leds, self._leds)) if tuple(a.position_m) != tuple(b.position_m)]
+        self._leds = leds
+        if not moved:
             return
         self._meshes = luminaire_meshes(leds)
         params = self._params["vis"]
-        m = self._meshes
-        if self._per_vertex:
-            _assign(params, "lums.vertex_positions", m.vertices)
-        else:
-            for k in range(len(leds)):
-                _assign(params, f"lum_{k}.vertex_positions", m.vertices[m.starts[k]:m.starts[k + 1]])
+        for k in moved:
+            _assign(params, f"lum_{k}.vertex_positions", self._meshes.meshes[k][0])
         params.update()
         self._state = {"vis": None, "hid": None}
-        self._leds = leds
 
     def _set_vis(self, power, ambient: float, uniform: bool = False) -> None:
         """Set the "vis" scene: luminaire k at ``power[k]`` (0-1), the ceiling at ``ambient``.
 
-        Emitter sampling follows power (``uniform`` False): in a hall the ambient
-        basis's light is mostly the faces', in a lit room the ceiling's. With
-        ``uniform`` both emitters keep weight 1 whatever their power: the same seed
-        then traces the same paths in every state, so renders of single
-        luminaires add up to the render of all of them to float rounding (the
-        reference path).
+        Emitter sampling follows power (``uniform`` False), so luminaires that
+        are off cost no samples. With ``uniform`` every emitter keeps weight 1
+        whatever its power: the same seed then traces the same paths in every
+        state, so renders of single luminaires add up to the render of all of
+        them to float rounding (the reference path).
         """
-        power = np.asarray(power, np.float32)
+        power = np.asarray(power, np.float64)
         state = (power.tobytes(), float(ambient), uniform)
         if state == self._state["vis"]:
             return
         params = self._params["vis"]
+        prev = self._state["vis"]
+        old = np.frombuffer(prev[0]) if prev is not None and prev[2] == uniform else None
         flux = power * np.array(self.emitter_radiance) * np.array(self.face_areas)
-        faces = float(flux.sum())
-        if self._per_vertex:
-            _assign(params, "lums.vertex_radiance", self._meshes.per_vertex(power), self._channels)
-        else:
-            for k in range(len(power)):
-                params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
-                params[f"lum_{k}.emitter.sampling_weight"] = 1.0 if uniform else float(flux[k])
+        for k in range(len(power)):
+            if old is not None and old[k] == power[k]:
+                continue
+            params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
+            params[f"lum_{k}.emitter.sampling_weight"] = 1.0 if uniform else float(flux[k])
         amb = 0.0
         if self.scene.ambient_radiance > 0:
             r = self.scene.room
@@ -243,9 +232,7 @@ class Renderer:
             params["ceiling.emitter.radiance.value"] = self.scene.ambient_radiance * float(ambient)
             params["ceiling.emitter.sampling_weight"] = 1.0 if uniform else amb
         # Mitsuba refuses a scene whose emitters all have zero weight; such a state is never rendered.
-        if self._per_vertex:
-            params["lums.emitter.sampling_weight"] = 1.0 if (uniform or (faces == 0 and amb == 0)) else faces
-        elif faces == 0 and amb == 0:
+        if not uniform and flux.sum() == 0 and amb == 0:
             params["lum_0.emitter.sampling_weight"] = 1.0
         params.update()
         self._state["vis"] = state
@@ -255,14 +242,11 @@ class Renderer:
         if self._state["hid"] == slot:
             return
         m = self._meshes
-        V, F, R = slot_arrays(self._leds[slot], m.slot_vertices, m.slot_faces)
+        V, F = slot_arrays(self._leds[slot], m.slot_vertices, m.slot_faces)
         params = self._params["hid"]
         _assign(params, "slot.vertex_positions", V)
         _assign(params, "slot.faces", F)
-        if self._per_vertex:
-            _assign(params, "slot.vertex_radiance", R, self._channels)
-        else:
-            params["slot.emitter.radiance.value"] = float(self.emitter_radiance[slot])
+        params["slot.emitter.radiance.value"] = float(m.slot_radiance[slot])
         params.update()
         self._state["hid"] = slot
 

@@ -3,8 +3,8 @@
 Per pixel, in physical order (DESIGN section 11.4): the colour filter of its
 CFA site (the composite already holds each site's own channel), the system
 gain calibrated at a reference exposure, PRNU (a fixed gain map), dark signal
-and DSNU (a fixed offset map), Poisson shot noise (exact in the LED windows
-and wherever it is skewed, a moment-matched Gaussian elsewhere), blooming of
+and DSNU (a fixed offset map), Poisson shot noise (exact wherever it is
+skewed, a moment-matched Gaussian elsewhere), blooming of
 the charge above full well along the readout direction, Gaussian read noise
 and a per-line (row) noise, full-well clipping, a black-level pedestal and the
 ADC (DSNU, read and row noise enter after the charge is collected and may
@@ -67,9 +67,11 @@ class SensorParams:
     shot_noise : bool
         Whether to draw Poisson shot noise.
     shot_noise_model : {"hybrid", "exact"}
-        "exact" draws every pixel from a Poisson law; "hybrid" (default) does so in
-        the LED windows and where the noise is skewed, and uses a moment-matched
-        Gaussian elsewhere (see :func:`raw_codes`).
+        "exact" draws every pixel from a Poisson law; "hybrid" (default) does so
+        where shot plus read noise is skewed, and uses a moment-matched Gaussian
+        elsewhere, by the same rule in every pixel (see :func:`raw_codes`): a
+        window-by-window rule would change the noise's law, and in gamma output its
+        look, at the window's border.
     black_level : float
         Pedestal added before the ADC (codes); dim pixels then keep their noise
         instead of being clipped at zero.
@@ -349,7 +351,7 @@ def _bloom(e: np.ndarray, p: SensorParams, line_axis: int, regions=None) -> None
 
 
 def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.random.Generator,
-              exact_regions: list | None = None, line_axis: int = 0) -> np.ndarray:
+              exact_regions: list | None = None, line_axis: int = 0, bloom_regions: list | None = None) -> np.ndarray:
     """Turn a linear composite frame (each pixel its own CFA channel) into raw ADC codes.
 
     Parameters
@@ -373,6 +375,9 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
     line_axis : int
         0 when readout lines are rows, 1 when they are columns (row noise and
         blooming follow the lines).
+    bloom_regions : list of (x0, y0, x1, y1), optional
+        Where charge can overflow (the LED windows): blooming is looked for there
+        first (default ``exact_regions``), then wherever else the well overflows.
 
     Returns
     -------
@@ -380,6 +385,8 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         Codes 0 .. 2**adc_bits - 1, with the black-level pedestal.
     """
     shape = radiance.shape
+    if bloom_regions is None:
+        bloom_regions = exact_regions
     k = np.float32(p.electrons_per_unit(exposure_s))
     prnu, dsnu = fixed_pattern(p, shape)
     e, g, out = _buffers(shape, 3)
@@ -393,7 +400,7 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
     if p.shot_noise and p.shot_noise_model == "exact":
         out[:] = rng.poisson(e)
         if p.blooming:
-            _bloom(out, p, line_axis, exact_regions)
+            _bloom(out, p, line_axis, bloom_regions)
         if s > 0:
             out += gaussian_fill(g, rng) * s
     elif p.shot_noise:
@@ -412,11 +419,11 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         for (x0, y0, x1, y1) in exact_regions or []:
             out[y0:y1, x0:x1] = rng.poisson(e[y0:y1, x0:x1]) + g[y0:y1, x0:x1] * s
         if p.blooming:
-            _bloom(out, p, line_axis, exact_regions)
+            _bloom(out, p, line_axis, bloom_regions)
     else:
         out[:] = e
         if p.blooming:
-            _bloom(out, p, line_axis, exact_regions)
+            _bloom(out, p, line_axis, bloom_regions)
         if s > 0:
             out += gaussian_fill(g, rng) * s
     if dsnu is not None:
