@@ -16,7 +16,8 @@ import vlp_sim as v
 from vlp_sim.sim.motion import Motion
 from vlp_sim.sim.optics import Optics, apply_psf
 from vlp_sim.sim.raster import rasterize
-from vlp_sim.sim.render import Renderer, composite, line_weights, render_reference
+from vlp_sim.sim.composite import composite, line_weights
+from vlp_sim.sim.render import Renderer, render_reference
 from vlp_sim.sim.scene import Led, Room
 from vlp_sim.sim.luminaire import Luminaire
 

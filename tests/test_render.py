@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import vlp_sim as v
-from vlp_sim.sim.render import Renderer, composite, render_reference
+from vlp_sim.sim.composite import composite
+from vlp_sim.sim.render import Renderer, render_reference
 
 from conftest import small_camera, with_profiles
 

@@ -18,7 +18,8 @@ from ..seeds import frame_rng, mitsuba_seed
 from .camera import Camera, Pose
 from .cull import pose_from_matrix
 from .isp import file_image, jpeg_round_trip, process
-from .render import BasisSet, Renderer, composite, slot_phases
+from .composite import BasisSet, composite, slot_phases
+from .render import Renderer
 from .scene import LABEL_ALL_MAX, Scene
 from .sensor import raw_codes
 
@@ -289,12 +290,12 @@ class FrameRenderer:
                                                                                          bases.exposure_s)
             if moved > 0.02:
                 self.renderer.assemble(bases, exposure_s)
-        cached = getattr(bases, "_frame_gains", None)
+        cached = bases.frame_cache.get("gains")
         if cached is None or cached[0] is not sensor:
             gains = {k: self._gains(bases.leds[k].luminaire.color_rgb, bases.leds[k].luminaire.spectrum)
                      for k in bases.slot_bases}
             cached = (sensor, gains, self._ambient_gain(bases))
-            bases._frame_gains = cached
+            bases.frame_cache["gains"] = cached
         cfa = sensor.cfa_tile() if sensor.colour else None
         return composite(bases, phases, exposure_s=exposure_s, ambient_phase_s=ambient_phase_s, gains=cached[1],
                          ambient_gain=cached[2], cfa=cfa, step=step)

@@ -1,5 +1,8 @@
 """Scenes: the room, its luminaires and the camera, loaded and validated from TOML.
 
+(Longer than most modules by design: it holds the one parser of every scene
+table, docs/design.md section 10, so that a key is checked in one place.)
+
 A scene file (``scenes/*.toml``, format in ``docs/config_reference.md``) names
 a codebook of LED drives, a room, its luminaires (listed one by one in
 ``[[leds]]`` or laid out on ``[[led_grid]]`` grids, each of a
@@ -23,9 +26,9 @@ from ..config import Section, load_toml
 from ..errors import VlpSimError
 from .camera import Camera, Pose
 from .led import Codebook, Flicker, LedProfile, check_resolvable, load_codebook
-from .luminaire import LUMINAIRE_KEYS, Luminaire, half_sizes, outline_world, parse_luminaire
-from .motion import Motion, parse_motion
-from .optics import Optics, parse_optics
+from .luminaire import Luminaire, half_sizes, outline_world, parse_luminaire
+from .motion import parse_motion
+from .optics import parse_optics
 from .sensor import SensorParams, load_sensor
 
 
