@@ -14,3 +14,5 @@ run solver         benchmarks/bench_solver.py
 run classification benchmarks/bench_classification.py --model models/paper_rig.json
 run locate         benchmarks/bench_locate.py --json "$out/locate.json"
 run scale          benchmarks/bench_scale.py --json results/scale/scale.json
+run halls          benchmarks/bench_halls.py --json "$out/halls.json"
+run seams          benchmarks/seam_check.py --json "$out/seams.json"

@@ -21,7 +21,7 @@ from .isp import file_image, jpeg_round_trip, process
 from .composite import BasisSet, composite, slot_phases
 from .render import Renderer
 from .scene import LABEL_ALL_MAX, Scene
-from .sensor import raw_codes
+from .sensor import gaussian_noise, raw_codes
 
 LABELS_SCHEMA = 2
 
@@ -226,6 +226,13 @@ class FrameRenderer:
         self.scene = scene
         self.renderer = Renderer(scene, variant)
         self._gain_cache: dict = {}
+        self._pool = None
+
+    def _noise_pool(self):
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vlp-sim-noise")
+        return self._pool
 
     def bases(self, pose: Pose, seed: int = 0, pose_index: int = 0, camera: Camera | None = None,
               leds: tuple | None = None, scene_check: bool = True) -> BasisSet:
@@ -326,6 +333,10 @@ class FrameRenderer:
         scene = self.scene
         sensor = scene.sensor
         rng = frame_rng(seed, frame_index)
+        # The frame's Gaussian noise depends on the seed only: draw it in a helper thread
+        # (OpenCV releases the GIL) while the frame is composited.
+        shape = (bases.camera.height, bases.camera.width)
+        noise = self._noise_pool().submit(gaussian_noise, shape, int(rng.integers(1, 2 ** 31 - 1)))
         if phases is None:
             phases = np.array([rng.uniform(0.0, led.profile.period_s) for led in bases.leds])
         flicker = scene.ambient.flicker
@@ -338,7 +349,8 @@ class FrameRenderer:
             linear = self.linear_frame(bases, phases, T, amb_phase)
         cam = bases.camera if T == bases.camera.exposure_s else bases.camera.replace(exposure_s=T)
         axis = 0 if cam.rolling_axis == "rows" else 1
-        raw = raw_codes(sensor, linear, T, rng, exact_regions=None, bloom_regions=bases.windows, line_axis=axis)
+        raw = raw_codes(sensor, linear, T, rng, exact_regions=None, bloom_regions=bases.windows, line_axis=axis,
+                        gaussian=noise.result())
         image, isp_info = process(sensor, raw)
         encoded = None
         if sensor.jpeg_quality:

@@ -107,9 +107,16 @@ def process(p: SensorParams, raw: np.ndarray) -> tuple[np.ndarray, dict]:
     # a stripe's edge is interpolated in toned values).
     eight = p.out_max == 255 and p.demosaic != "vng" or p.demosaic == "vng"
     depth = 255 if eight else 65535
-    lut = code_lut(p, gains, depth).ravel()
-    idx = raw.astype(np.uint16) + _site_offsets(p, raw.shape)
-    mos = np.take(lut, idx)
+    lut = code_lut(p, gains, depth)
+    if raw.dtype == np.uint8 and depth == 255:
+        # 8-bit codes: OpenCV's table lookup, one CFA site (a quarter of the pixels) at a time.
+        mos = np.empty_like(raw)
+        tile = p.cfa_tile()
+        for dy in (0, 1):
+            for dx in (0, 1):
+                mos[dy::2, dx::2] = cv2.LUT(np.ascontiguousarray(raw[dy::2, dx::2]), lut[tile[dy, dx]])
+    else:
+        mos = np.take(lut.ravel(), raw.astype(np.uint16) + _site_offsets(p, raw.shape))
     rgb = cv2.cvtColor(mos, _bayer_code(p))
     if eight and p.out_max == 255:
         return rgb, info

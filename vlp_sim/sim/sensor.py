@@ -350,8 +350,21 @@ def _bloom(e: np.ndarray, p: SensorParams, line_axis: int, regions=None) -> None
         _bloom_region(e, p, line_axis)
 
 
+def gaussian_noise(shape: tuple, seed: int) -> np.ndarray:
+    """A fresh (H, W) float32 array of standard normal numbers from OpenCV's generator seeded with ``seed``.
+
+    Meant to run in a helper thread while the frame is composited (OpenCV keeps one
+    generator per thread and releases the GIL): the result depends on ``seed`` only.
+    """
+    out = np.empty(shape, np.float32)
+    cv2.setRNGSeed(int(seed))
+    cv2.randn(out, 0.0, 1.0)
+    return out
+
+
 def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.random.Generator,
-              exact_regions: list | None = None, line_axis: int = 0, bloom_regions: list | None = None) -> np.ndarray:
+              exact_regions: list | None = None, line_axis: int = 0, bloom_regions: list | None = None,
+              gaussian: np.ndarray | None = None) -> np.ndarray:
     """Turn a linear composite frame (each pixel its own CFA channel) into raw ADC codes.
 
     Parameters
@@ -378,6 +391,9 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
     bloom_regions : list of (x0, y0, x1, y1), optional
         Where charge can overflow (the LED windows): blooming is looked for there
         first (default ``exact_regions``), then wherever else the well overflows.
+    gaussian : (H, W) float32 array, optional
+        This frame's standard normal numbers, made beforehand (:func:`gaussian_noise`);
+        drawn here from ``rng`` when omitted. Used up (overwritten).
 
     Returns
     -------
@@ -390,6 +406,11 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
     k = np.float32(p.electrons_per_unit(exposure_s))
     prnu, dsnu = fixed_pattern(p, shape)
     e, g, out = _buffers(shape, 3)
+    if gaussian is not None:
+        g = gaussian
+
+    def normals():
+        return g if gaussian is not None else gaussian_fill(g, rng)
     if prnu is None:
         np.multiply(np.asarray(radiance, np.float32), k, out=e)
     else:
@@ -402,9 +423,9 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         if p.blooming:
             _bloom(out, p, line_axis, bloom_regions)
         if s > 0:
-            out += gaussian_fill(g, rng) * s
+            out += normals() * s
     elif p.shot_noise:
-        gaussian_fill(g, rng)
+        normals()
         np.add(e, s * s, out=out)
         cv2.sqrt(out, out)
         cv2.multiply(out, g, out)
@@ -559,4 +580,4 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
 
 
 __all__ = ["SensorParams", "CFA_ORDERS", "OUTPUTS", "DEMOSAIC", "load_sensor", "raw_codes", "fixed_pattern",
-           "gaussian_fill", "default_response_table"]
+           "gaussian_fill", "gaussian_noise", "default_response_table"]
