@@ -124,7 +124,7 @@ def main() -> None:
                 tex.append((texture(lin, inside), texture(lin, outside)))
                 zs.append(step_z(frames, lin, inside, outside))
             res[name] = {"texture_in_out": [[round(a, 4), round(b, 4)] for a, b in tex],
-                         "step_z": [round(x, 1) for x in zs] if name == "new" else None}
+                         "step_z": [round(float(x), 1) for x in zs] if name == "new" else None}
         out[mode] = res
         print(mode)
         for name, r in res.items():

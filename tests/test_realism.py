@@ -242,24 +242,30 @@ def test_psf_blurs_the_outline_not_the_stripes(paper_scene):
     assert (np.diff(w[rows][on]) != 0).any()  # there are stripes in that column
 
 
-def test_vignetting_corner_is_cos4(paper_scene):
-    """A uniformly emitting ceiling in a black room: corner / centre = cos(theta)^4 within 1 %,
-    theta the corner's field angle, on the fast and the reference path."""
-    cam = small_camera(paper_scene, 160, 120, 120.0).replace(optics=Optics(vignetting_cos_power=4.0))
+@pytest.mark.parametrize("optics,expect", [
+    (Optics(vignetting_cos_power=4.0), lambda th: math.cos(th) ** 4),
+    (Optics(vignetting_table=((0.0, 1.0), (math.radians(30), 0.8), (math.radians(60), 0.3))),
+     lambda th: float(np.interp(th, [0, math.radians(30), math.radians(60)], [1.0, 0.8, 0.3]))),
+], ids=["cos4", "table"])
+def test_vignetting_corner(paper_scene, optics, expect):
+    """A uniformly emitting ceiling in a black room: corner / centre = the relative illumination at the
+    corner's field angle (cos(theta)^4, or the table's value) within 1 %, on the fast and the reference path."""
+    cam = small_camera(paper_scene, 160, 120, 120.0).replace(optics=optics)
     room = Room((40.0, 40.0, 2.4), 0.0, 0.0, 0.0)
     amb = dataclasses.replace(paper_scene.ambient, radiance=1.0)
     leds = tuple(dataclasses.replace(led, position_m=led.position_m + [15, 15, 0]) for led in paper_scene.leds)
     scene = paper_scene.replace(camera=cam, room=room, ambient=amb, leds=leds)
     r = Renderer(scene)
     pose = v.Pose.from_degrees(0.0, 0.0, 0.5, 0.0)
-    q = cam.normalized(np.array([[0.0, 0.0]]))[0]
-    expected = 1.0 / (1.0 + q @ q) ** 2
+    q = cam.normalized(np.array([[0.0, 0.0], [80.0, 60.0]]))
+    th = np.arctan(np.hypot(q[:, 0], q[:, 1]))
+    expected = expect(th[0]) / expect(th[1])
     for windowed in (True, False):
         b = r.render_bases(pose, seed=1, windowed=windowed, spp=64)
         img = b.ambient
-        centre = img[55:65, 75:85].mean()
+        centre = img[60, 80]
         # Corner pixel (0, 0) against its own exact expectation.
-        assert img[0, 0] / centre == pytest.approx(expected * (1 + 0.0), rel=0.01), windowed
+        assert img[0, 0] / centre == pytest.approx(expected, rel=0.01), windowed
 
 
 def test_glare_keeps_the_light(paper_scene):

@@ -208,3 +208,18 @@ def test_processing_refuses_nothing_silently():
     raw = np.full((8, 8), 40, np.uint16)
     img, _ = process(p, raw)
     assert img.shape == (8, 8, 3) and img.max() == 0  # black level subtracted before the tone curve
+
+
+@pytest.mark.parametrize("curve", ["srgb", "gamma"])
+def test_tone_curves(curve):
+    """Grey output through the sRGB curve (IEC 61966-2-1, by hand) or a 2.2 power law."""
+    p = _sensor(tone_curve=curve, gamma=2.2 if curve == "gamma" else 1.0, adc_bits=16)
+    lin = np.array([0.001, 0.002, 0.01, 0.2, 0.7])
+    raw = np.rint(lin * p.max_code).astype(np.uint16).reshape(1, -1)
+    out, _ = process(p, raw)
+    x = raw[0] / p.max_code
+    if curve == "srgb":
+        want = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    else:
+        want = x ** (1 / 2.2)
+    assert np.abs(out[0] / p.max_code - want).max() < 1.5 / p.max_code
