@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import vlp_sim as v
 from vlp_sim.errors import VlpSimError
 
-from conftest import PAPER_SCENE
+from helpers import PAPER_SCENE
 
 ALLOWED = (VlpSimError, TypeError, ValueError)
 

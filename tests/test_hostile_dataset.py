@@ -21,7 +21,7 @@ from vlp_sim.data.export import generate_dataset
 from vlp_sim.data.validate import validate_dataset
 from vlp_sim.io import json_bytes
 
-from conftest import ROOT
+from helpers import ROOT
 
 SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 

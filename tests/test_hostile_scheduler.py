@@ -16,7 +16,7 @@ from vlp_sim.cli import main
 from vlp_sim.data.executor import SCHEDULER_TIMEOUT_S, check_scheduler, parse_scheduler_address
 from vlp_sim.errors import VlpSimError
 
-from conftest import ROOT
+from helpers import ROOT
 
 SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 PAPER_EXP = ROOT / "experiments" / "paper_double_led.toml"

@@ -19,7 +19,7 @@ import pytest
 from vlp_sim.data.export import generate_dataset
 from vlp_sim.data.validate import validate_dataset
 
-from conftest import ROOT
+from helpers import ROOT
 
 SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 VLP = [sys.executable, "-m", "vlp_sim"]

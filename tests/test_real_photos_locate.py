@@ -24,7 +24,7 @@ from vlp_sim.io import read_image
 from vlp_sim.vlp.detection import LedObservation
 from vlp_sim.vlp.locate import room_bounds
 
-from conftest import ROOT
+from helpers import ROOT
 
 REAL = Path(os.environ.get("VLP_SIM_REALDATA", Path(__file__).resolve().parents[1].parent / "shared" / "realdata"))
 LUX = REAL / "luxapose"

@@ -18,7 +18,7 @@ from vlp_sim.sim.camera import Pose
 from vlp_sim.vlp.solver import solve_pose
 from vlp_sim.vlp.solver_batch import CHUNK_ROWS, solve_exact_batch, solve_pose_batch
 
-from conftest import PAPER_SCENE
+from helpers import PAPER_SCENE
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,6 @@ from .. import backend
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes
 from ..resources import is_name, shipped
-from ..sim.render import led_outline
 from .config import DatasetConfig, load_dataset_config
 from .plan import FRAME_COLUMNS, LED_COLUMNS, pose_spec, run_dataset_shard
 from .shards import DATASET_SCHEMA, dataset_integrity, execute_shards, load_manifests, seal_card, sha256_hex
@@ -173,7 +172,7 @@ def coco_document(cfg: DatasetConfig, frame_rows: list, led_rows: list) -> tuple
             specs.clear()
             spec = specs[p] = pose_spec(cfg, p)
         led = spec.leds[slot]
-        rim = spec.camera.project(led_outline(led), spec.pose)
+        rim = spec.camera.project(led.outline(), spec.pose)
         poly = clip_polygon(rim, -0.5, -0.5, W - 0.5, H - 0.5) + 0.5
         area = polygon_area(poly)
         if area <= 0.0:
