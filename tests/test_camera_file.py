@@ -12,7 +12,7 @@ from vlp_sim.io import read_image
 from vlp_sim.sim.camera import Camera
 from vlp_sim.sim.camera_file import load_camera_file, stored_camera
 
-from conftest import ROOT
+from helpers import ROOT
 
 
 def test_lumia_file_gives_the_stored_portrait_camera():

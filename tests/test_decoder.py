@@ -13,7 +13,7 @@ from vlp_sim.sim.led import Codebook, LedProfile
 from vlp_sim.vlp.decoder import FrequencyDecoder, is_frequency_only, measured_frequency
 from vlp_sim.vlp.row_time import fit_row_time
 
-from conftest import PAPER_SCENE, ROOT
+from helpers import PAPER_SCENE, ROOT
 
 T_ROW = 1 / 47540
 

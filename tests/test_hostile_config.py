@@ -24,7 +24,7 @@ from vlp_sim.sim.scene import (MIN_LED_SIGNAL_CODES, TIME_RESOLUTION_FRACTION, c
                                max_frame_start_s)
 from vlp_sim.study.experiment import load_experiment
 
-from conftest import PAPER_SCENE, ROOT
+from helpers import PAPER_SCENE, ROOT
 
 SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 PAPER_EXP = ROOT / "experiments" / "paper_double_led.toml"
@@ -282,6 +282,6 @@ def test_scene_replace_in_the_api_meets_the_caps(paper_scene):
     with pytest.raises(v.VlpSimError, match="brightest pixel"):
         paper_scene.replace(sensor=dataclasses.replace(paper_scene.sensor, reference_radiance=1e-300))
     with pytest.raises(v.VlpSimError, match="ambient_radiance"):
-        paper_scene.replace(ambient_radiance=1e300)
+        paper_scene.replace(ambient=dataclasses.replace(paper_scene.ambient, radiance=1e300))
     with pytest.raises(v.VlpSimError, match="camera fx"):
         paper_scene.replace(camera=paper_scene.camera.replace(fx=float("nan")))

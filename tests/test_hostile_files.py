@@ -27,7 +27,7 @@ from vlp_sim.io import (MAX_CONFIG_BYTES, MAX_IMAGE_PIXELS, MAX_JSON_DEPTH, MAX_
                         parse_json, read_bytes_limited, read_image)
 from vlp_sim.vlp.classifier import LedIdClassifier
 
-from conftest import PAPER_SCENE, ROOT
+from helpers import PAPER_SCENE, ROOT
 
 MODEL = ROOT / "models" / "paper_rig.json"
 VLP = [sys.executable, "-m", "vlp_sim"]

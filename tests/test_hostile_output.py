@@ -18,7 +18,7 @@ from vlp_sim.cli import main
 from vlp_sim.data.export import generate_dataset
 from vlp_sim.data.validate import validate_dataset
 
-from conftest import PAPER_SCENE, ROOT
+from helpers import PAPER_SCENE, ROOT
 
 SMOKE = ROOT / "experiments" / "smoke_dataset.toml"
 VLP = [sys.executable, "-m", "vlp_sim"]

@@ -93,7 +93,7 @@ DESCRIPTIONS = {
     ("load_scene", "codebook"): ("LED profiles the luminaires' IDs refer to", None),
     ("load_scene", "room"): ("the box room", None),
     ("load_scene", "ambient"): ("light that is not an LED", None),
-    ("load_scene", "ambient.radiance"): ("ambient radiance (scene units: an LED is 1)", ""),
+    ("parse_ambient", "radiance"): ("ambient radiance (scene units: an LED is 1)", ""),
     ("load_scene", "leds[].radiance"): ("radiance when on (scene units; the sensor is calibrated against 1)", ""),
     ("load_scene", "camera"): ("the camera (intrinsics, timing) and its default pose", None),
     ("load_scene", "pose"): ("the camera's default pose (`vlp-sim render` without --pose)", None),

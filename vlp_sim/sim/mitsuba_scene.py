@@ -1,18 +1,27 @@
-"""The Mitsuba side of a scene: the room and luminaires as a Mitsuba dict, and the camera as a Mitsuba sensor.
+"""The Mitsuba side of a scene: the room, luminaires and occluders as a Mitsuba dict, and the camera as a sensor.
 
 This module is the one place that knows Mitsuba's camera frame (+x = image
 left, +y = image up) and its film coordinates (pixel i covers [i, i + 1));
 everything outside it uses the OpenCV convention of :mod:`vlp_sim.sim.camera`.
+
+Every luminaire's face is a triangle mesh built here (its shape) with a
+uniform emitter of the real face's flux. Mitsuba supplies the room's
+reflections (and the reference path's whole images); the fast path takes the
+face as the camera sees it, profile and angular pattern included, from
+:mod:`vlp_sim.sim.raster`.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import VlpSimError
 from .camera import Camera, Pose
-from .scene import Scene
+from .luminaire import face_area_m2, face_mesh, flux_radiance
+from .scene import Led, Scene
+
 
 def _matrix(R: np.ndarray, t: np.ndarray, scale=(1.0, 1.0, 1.0)) -> np.ndarray:
     M = np.eye(4)
@@ -23,6 +32,10 @@ def _matrix(R: np.ndarray, t: np.ndarray, scale=(1.0, 1.0, 1.0)) -> np.ndarray:
 
 _FLIP_X = np.diag([1.0, -1.0, -1.0])  # turns a +z-facing primitive to face -z
 
+#: How far below its face (m) the one switchable emitter of the reflection scene sits:
+#: in front of the face's own (dark) copy in the merged mesh, so nothing shadows it.
+SLOT_OFFSET_M = 1e-3
+
 
 def led_to_world(position_m, radius_m: float) -> np.ndarray:
     """4 x 4 transform (m) of a downward-facing luminaire disc of ``radius_m`` centred at ``position_m``."""
@@ -30,14 +43,119 @@ def led_to_world(position_m, radius_m: float) -> np.ndarray:
     return _matrix(_FLIP_X, np.asarray(position_m, float), (r, r, 1.0))
 
 
-def mitsuba_scene_dict(scene: Scene) -> dict:
+#: Segments of a face's outline in scenes of up to ``FINE_MESH_MAX`` luminaires (whose
+#: reference renders show the faces) and in larger ones (whose faces only light the room).
+FINE_SEGMENTS, COARSE_SEGMENTS, FINE_MESH_MAX = 64, 16, 64
+
+
+def led_mesh(led: Led, segments: int = FINE_SEGMENTS) -> tuple:
+    """``(vertices (V, 3) m, faces (F, 3))`` of one luminaire's face, facing down."""
+    A, B = led.half_sizes_m
+    V, F, _ = face_mesh(led.luminaire, led.position_m, A, B, segments)
+    return V.astype(np.float32), F
+
+
+def emitter_radiance(led: Led, segments: int = FINE_SEGMENTS) -> float:
+    """Radiance of the uniform Lambertian emitter that stands for the face in Mitsuba (fully on).
+
+    Mitsuba 3.9's area emitters are uniform (a ``mesh_attribute`` radiance is
+    seen by camera rays but not by next-event estimation, which then misses the
+    light), so the face emits the mean of its profile, times its angular
+    pattern's flux factor, times the true face's area over the polygon's: the
+    same flux as the real face (:func:`vlp_sim.sim.luminaire.flux_radiance`).
+    """
+    A, B = led.half_sizes_m
+    V, F = led_mesh(led, segments)
+    a = V[F[:, 1]] - V[F[:, 0]]
+    b = V[F[:, 2]] - V[F[:, 0]]
+    poly = 0.5 * float(np.abs(np.cross(a, b)[:, 2]).sum())
+    scale = face_area_m2(led.luminaire, A, B) / poly if poly > 0 else 1.0
+    return flux_radiance(led.luminaire, led.radiance, A, B) * scale
+
+
+@dataclass
+class LuminaireMeshes:
+    """Each luminaire's face as a triangle mesh (coarser outlines in large scenes).
+
+    Attributes
+    ----------
+    meshes : list of (vertices (V, 3) float32, faces (F, 3) uint32)
+    radiance : list of float
+        Radiance of each one's uniform emitter, fully on.
+    slot_radiance : list of float
+        The same for the full-detail mesh the slot emitter takes.
+    slot_vertices, slot_faces : int
+        The largest single luminaire mesh at full detail (the budget of the switchable slot).
+    """
+
+    meshes: list
+    radiance: list
+    slot_vertices: int
+    slot_faces: int
+    slot_radiance: list
+
+
+def luminaire_meshes(leds) -> LuminaireMeshes:
+    """Every luminaire's face mesh and emitter radiance."""
+    seg = FINE_SEGMENTS if len(leds) <= FINE_MESH_MAX else COARSE_SEGMENTS
+    meshes, rad, slot_rad = [], [], []
+    max_v = max_f = 0
+    for led in leds:
+        meshes.append(led_mesh(led, seg))
+        rad.append(emitter_radiance(led, seg))
+        slot_rad.append(rad[-1] if seg == FINE_SEGMENTS else emitter_radiance(led, FINE_SEGMENTS))
+        Vf, Ff = led_mesh(led, FINE_SEGMENTS)
+        max_v, max_f = max(max_v, len(Vf)), max(max_f, len(Ff))
+    return LuminaireMeshes(meshes, rad, max_v, max_f, slot_rad)
+
+
+def slot_arrays(led: Led, n_vertices: int, n_faces: int) -> tuple:
+    """One luminaire's mesh padded to the slot's budget (extra triangles degenerate), just below its face."""
+    V, F = led_mesh(led, FINE_SEGMENTS)
+    Vs = np.zeros((n_vertices, 3), np.float32)
+    Vs[:len(V)] = V - np.array([0.0, 0.0, SLOT_OFFSET_M], np.float32)
+    Vs[len(V):] = Vs[0]
+    Fs = np.zeros((n_faces, 3), np.uint32)
+    Fs[:len(F)] = F
+    return Vs, Fs
+
+
+def _mesh(mi, name: str, V, F, bsdf, emitter=None):
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    if emitter is not None:
+        props["emitter"] = emitter
+    mesh = mi.Mesh(name, len(V), len(F), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
+    mp = mi.traverse(mesh)
+    mp["vertex_positions"] = type(mp["vertex_positions"])(np.asarray(V, np.float32).ravel())
+    mp["faces"] = type(mp["faces"])(np.asarray(F, np.uint32).ravel())
+    mp.update()
+    return mesh
+
+
+def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes | None = None) -> dict:
     """The Mitsuba scene (no sensor) as a dict for ``mi.load_dict``.
 
-    LED k's emitter is ``led_<id>``; the ambient emitter, when present, sits on the
-    ceiling as a dim diffuse panel (``ceiling``).
+    Two kinds:
+
+    - ``"vis"``: luminaire k's face is the mesh ``lum_<k>`` with a uniform emitter
+      (switched by ``lum_<k>.emitter.radiance.value``), and the ceiling
+      (``ceiling``) carries the ambient light's emitter in a lit room. For the
+      ambient basis (luminaires out of view at their mean output) and the
+      reference path (any state).
+    - ``"hid"``: no face but one switchable emitter ``slot`` (moved onto the
+      luminaire being rendered, just below its face) lights the room, the ceiling
+      a plain reflector: the reflection basis of one luminaire. Mitsuba's
+      ``hide_emitters`` ends camera paths on any emitting shape, so nothing else
+      here emits; and with one emitter whatever the building, a render costs the
+      same in a 400-luminaire hall as in a two-LED rig. The other faces' dark
+      absorption (second order, in dim reflections) is left out of this basis.
+
+    Occluder i is ``occ_<i>``.
     """
     import mitsuba as mi
 
+    meshes = meshes or luminaire_meshes(scene.leds)
     T = mi.ScalarTransform4f
     r = scene.room
     hx, hy, hz = r.half_x, r.half_y, r.height
@@ -50,8 +168,9 @@ def mitsuba_scene_dict(scene: Scene) -> dict:
                   "bsdf": diffuse(r.floor_reflectance)}
     ceiling = {"type": "rectangle", "to_world": T(_matrix(_FLIP_X, [0, 0, hz], (hx, hy, 1))),
                "bsdf": diffuse(r.ceiling_reflectance)}
-    if scene.ambient_radiance > 0:
-        ceiling["emitter"] = {"type": "area", "radiance": {"type": "uniform", "value": float(scene.ambient_radiance)}}
+    if kind == "vis" and scene.ambient_radiance > 0:
+        ceiling["emitter"] = {"type": "area",
+                              "radiance": {"type": "uniform", "value": float(scene.ambient_radiance)}}
     d["ceiling"] = ceiling
     # Walls: rectangles whose +z normal is turned to point into the room.
     for name, normal, centre, (a, b) in (
@@ -66,12 +185,23 @@ def mitsuba_scene_dict(scene: Scene) -> dict:
         R = np.stack([x_axis, y_axis, z_axis], axis=1)
         ext = (hz / 2, a, 1.0)
         d[name] = {"type": "rectangle", "to_world": T(_matrix(R, centre, ext)), "bsdf": diffuse(r.wall_reflectance)}
-    for led in scene.leds:
-        d[f"led_{led.id}"] = {
-            "type": "disk", "to_world": T(led_to_world(led.position_m, led.radius_m)),
-            "bsdf": diffuse(0.0),
-            "emitter": {"type": "area", "radiance": {"type": "uniform", "value": float(led.radiance)}},
-        }
+    for i, occ in enumerate(scene.occluders):
+        if occ.kind == "box":
+            d[f"occ_{i}"] = {"type": "cube", "to_world": T(_matrix(np.eye(3), occ.center_m,
+                                                                   0.5 * np.asarray(occ.size_m))),
+                             "bsdf": diffuse(occ.reflectance)}
+        else:
+            c = np.asarray(occ.center_m, float)
+            h = 0.5 * occ.size_m[2]
+            d[f"occ_{i}"] = {"type": "cylinder", "p0": (c - [0, 0, h]).tolist(), "p1": (c + [0, 0, h]).tolist(),
+                             "radius": 0.5 * occ.size_m[0], "bsdf": diffuse(occ.reflectance)}
+    off = {"type": "area", "radiance": {"type": "uniform", "value": 0.0}}
+    if kind == "vis":
+        for k, (V, F) in enumerate(meshes.meshes):
+            d[f"lum_{k}"] = _mesh(mi, f"lum_{k}", V, F, mi.load_dict(diffuse(0.0)), mi.load_dict(off))
+    else:
+        Vs, Fs = slot_arrays(scene.leds[0], meshes.slot_vertices, meshes.slot_faces)
+        d["slot"] = _mesh(mi, "slot", Vs, Fs, mi.load_dict(diffuse(0.0)), mi.load_dict(off))
     return d
 
 
@@ -81,13 +211,15 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
     Parameters
     ----------
     camera : Camera
-        Intrinsics; ``fx`` must equal ``fy``.
+        Intrinsics; ``fx`` must equal ``fy``. Its distortion is ignored (this is the
+        pinhole image).
     pose : Pose
         Camera pose.
     crop : (x0, y0, w, h), optional
         Window of the (scaled) film to render (px).
     scale : int
-        Render the film ``scale`` times smaller than the sensor.
+        Render the film ``scale`` times smaller than the sensor; ``width`` and
+        ``height`` should be multiples of it.
     """
     import mitsuba as mi
 
@@ -117,8 +249,12 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
         # Mitsuba measures the offset in its own frame (+x image left, +y image up).
         "principal_point_offset_x": -(cx_film - W / 2.0) / W,
         "principal_point_offset_y": -(cy_film - H / 2.0) / H,
-        "near_clip": 1e-3, "far_clip": 100.0,
+        "near_clip": 1e-3, "far_clip": 1000.0,
         "to_world": mi.ScalarTransform4f(M),
         "sampler": {"type": "independent"},
         "film": film,
     })
+
+
+__all__ = ["led_to_world", "led_mesh", "LuminaireMeshes", "luminaire_meshes", "slot_arrays", "SLOT_OFFSET_M",
+           "emitter_radiance", "mitsuba_scene_dict", "mitsuba_sensor"]
