@@ -20,6 +20,8 @@ from vlp_sim.errors import VlpSimError
 from vlp_sim.vlp.detection import FEATURES_EXTENDED, FEATURES_PAPER, LedObservation, detect_leds
 from vlp_sim.sim.led import LedProfile
 
+from helpers import ROOT
+
 T_ROW = 1e-5  # s; only the ratio of times to T_ROW matters for the synthetic frames
 
 
@@ -497,3 +499,78 @@ def test_bad_parameters_and_tiny_images():
     assert detect_leds(np.full((1, 1), 255, np.uint8)) == []
     assert detect_leds(np.full((1, 7), 255, np.uint8)) == []
     assert detect_leds(np.full((3, 3), 1.0)) == []
+
+
+# ------------------------------------------------------------------ realistic renders
+
+
+def _every_effect(scene: v.Scene, width: int, height: int, fx: float) -> v.Scene:
+    """A small camera with every realism effect on (docs/design.md sections 16-18): peaked coloured
+    bulbs with rise and fall times, mains flicker, PSF, defocus, bloom, glare, vignetting,
+    distortion, camera motion, Bayer CFA, demosaicing, white balance, sRGB, black level, PRNU,
+    DSNU, row noise, blooming, JPEG and auto exposure (values like the Luxapose photos')."""
+    import dataclasses
+
+    from vlp_sim.sim.led import DriveResponse, Flicker
+    from vlp_sim.sim.luminaire import Luminaire
+    from vlp_sim.sim.motion import Motion
+    from vlp_sim.sim.optics import Optics
+
+    from helpers import small_camera  # noqa: E402
+
+    cam = small_camera(scene, width, height, fx).replace(
+        dist=np.array([-0.08, 0.01, 0.0005, -0.0005, 0.0]),
+        optics=Optics(psf_sigma_px=1.2, aperture_diameter_m=scene.camera.focal_length_m / 2.0, focus_distance_m=1.5,
+                      bloom_fraction=0.04, bloom_sigma_px=6.0, glare_fraction=0.01, glare_sigma_px=80.0,
+                      vignetting_cos_power=4.0),
+        motion=Motion(velocity_m_s=(0.3, -0.1, 0.05), angular_velocity_rad_s=(0.2, -0.3, 0.5)))
+    lum = Luminaire(profile="peaked", peak_sigma=0.3, peak_exponent=1.0, color_rgb=(0.7, 1.0, 1.0),
+                    response=DriveResponse(3e-6, 8e-6))
+    leds = tuple(dataclasses.replace(led, luminaire=lum, radiance=4.0) for led in scene.leds)
+    sensor = dataclasses.replace(scene.sensor, cfa="RGGB", output="rgb", demosaic="bilinear", tone_curve="srgb",
+                                 white_balance_rgb=(1.3, 1.0, 1.1), black_level=16.0, prnu=0.01, dsnu_e=2.0,
+                                 row_noise_e=1.5, blooming=0.3, jpeg_quality=90, auto_exposure=True,
+                                 auto_exposure_target=0.9, auto_exposure_percentile=99.9,
+                                 auto_exposure_range_s=(2e-5, 1e-4))
+    ambient = dataclasses.replace(scene.ambient, flicker=Flicker(100.0, 0.2))
+    return scene.replace(camera=cam, leds=leds, sensor=sensor, ambient=ambient)
+
+
+@pytest.mark.slow
+def test_realistic_render_every_effect():
+    """The office (nine peaked, saturated, coloured bulbs) on a 1024 x 768 camera with every effect
+    on: one detection per LED fully in view, at its label, with its period, and nothing else
+    but LEDs cut by the border. The bulbs are 57-76 px across, like the development photos'.
+    Measured (3 poses x 2 frames, 14 LEDs): centre error median 0.10 px, max 0.25 px; period
+    error median 0.13 %, max 0.29 %. (Smaller bulbs fare worse, see docs/design.md section 6.)"""
+    sc = _every_effect(v.load_scene(ROOT / "scenes" / "office_4x4.toml"), 1024, 768, 1000.0)
+    fr = v.FrameRenderer(sc)
+    poses = [v.Pose.from_degrees(0.1, -0.1, 0.5, 20.0), v.Pose.from_degrees(-0.2, 0.3, 0.8, 200.0, 3.0, -2.0),
+             v.Pose.from_degrees(0.3, 0.2, 0.2, 95.0)]
+    cerr, perr = [], []
+    for i, pose in enumerate(poses):
+        bases = fr.bases(pose, seed=1, pose_index=i)
+        for j in range(2):
+            frame = fr.frame(bases, seed=1, frame_index=j)
+            assert frame.codes.ndim == 3   # colour, demosaiced, JPEG
+            stats = {}
+            obs = detect_leds(frame.codes, stats=stats)
+            assert not stats["capped"], stats
+            full = [led for led in frame.labels["leds"] if led["fully_visible"]]
+            cut = [led for led in frame.labels["leds"] if led["visible"] and not led["fully_visible"]]
+            used = set()
+            for led in full:
+                o, d = nearest(obs, *led["pixel"])
+                k = obs.index(o)
+                assert d < 0.5 and k not in used, (i, j, led["id"], d)
+                used.add(k)
+                assert o.is_beacon and o.stripe_period_rows == pytest.approx(led["stripe_period_rows"], rel=0.01)
+                cerr.append(d)
+                perr.append(abs(o.stripe_period_rows / led["stripe_period_rows"] - 1.0))
+            for k, o in enumerate(obs):
+                if k not in used:
+                    # Only LEDs cut by the frame's border, and those flagged (confidence halved).
+                    assert o.touches_border and any(math.hypot(o.center_px[0] - led["pixel"][0],
+                                                               o.center_px[1] - led["pixel"][1]) < 40 for led in cut), o
+    assert len(cerr) >= 12
+    assert np.median(cerr) < 0.2 and np.median(perr) < 0.003

@@ -59,7 +59,7 @@ STREAK_CONTRAST = 0.3
 #: Work units of starting one window (crop, sharp-disc pass): the unit of WorkBudget ...
 WINDOW_COST = 1.0
 #: ... plus one unit per this many pixels of the window (per-pixel passes over it).
-WINDOW_PX_PER_UNIT = 16384
+WINDOW_PX_PER_UNIT = 32768
 
 
 def window_cost(box) -> float:

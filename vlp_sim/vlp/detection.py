@@ -95,7 +95,7 @@ __all__ = ["LedObservation", "detect_leds", "work_limit", "DetectionCapWarning",
 #: pass): a base plus a share per megapixel, so that no frame costs more than about
 #: ten clean frames of its size (docs/design.md section 15).
 WORK_UNITS_BASE = 48.0
-WORK_UNITS_PER_MP = 32.0
+WORK_UNITS_PER_MP = 40.0
 
 
 class DetectionCapWarning(UserWarning):
@@ -236,16 +236,24 @@ class LedObservation:
         raise VlpSimError(f"features: kind must be 'paper' or 'extended', got {kind!r}")
 
 
-def _noise_threshold(s, full):
-    """Background level, noise sigma and candidate threshold from a sparse grey sample ``s``."""
+def _noise_threshold(s, full, peak):
+    """Background level, noise sigma, candidate threshold and least LED level (image units)
+    from a sparse grey sample ``s`` and the reduced frame's ``peak``."""
     s = s.ravel()
     n = s.size
-    k5, k30 = int(0.05 * (n - 1)), int(0.30 * (n - 1))
-    part = np.partition(s, (k5, k30))
-    p5, p30 = float(part[k5]), float(part[k30])
+    k5, k30, k50, k75, k90 = (int(q * (n - 1)) for q in (0.05, 0.30, 0.50, 0.75, 0.90))
+    part = np.partition(s, (k5, k30, k50, k75, k90))
+    p5, p30, p50, p75, p90 = (float(part[k]) for k in (k5, k30, k50, k75, k90))
     # A low percentile, not the median: a large LED may cover most of a small frame.
-    sigma = (p30 - p5) / 1.12
     bg = p30
+    sigma = (p30 - p5) / 1.12
+    # An ISP's output (black level clipped, a tone curve steep in the shadows) hides
+    # the lower half of the noise and stretches the upper into a long tail: the
+    # spreads above the median, as a Gaussian's, count too, but never more than
+    # puts the threshold at a third of the frame's peak (LEDs covering a tenth of a
+    # small frame reach its upper percentiles).
+    upper = max((p75 - p50) / 0.674, (p90 - p50) / 1.2816)
+    sigma = max(sigma, min(upper, (peak - bg) / 24.0))
     floor = 0.04 * full
     return bg, sigma, bg + max(8.0 * sigma, floor), floor
 
@@ -333,13 +341,13 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     H, W = frame.H, frame.W
     if H < 2 or W < 2:
         return []
-    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full)
+    s = reduction_factor(H, W, d_min)
+    R = frame.reduced(s)
+    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full, float(cv2.minMaxLoc(R)[1]))
     if threshold is not None:
         thr = thr_user
         floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
     floor = max(floor, 4.0 * sigma)
-    s = reduction_factor(H, W, d_min)
-    R = frame.reduced(s)
     # Averaging over s x s pixels dilutes a striped LED to about its duty times its
     # level (and the noise by s): search the reduced copy at a lower threshold.
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)

@@ -19,13 +19,16 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "DISC_COST", "ELLIPSE_COST"]
+__all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
 _STEPS = np.arange(_WALK + 1)
 _BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
 _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
+#: Most bright bands of one window the sharp-disc path looks at: an LED 2000 px across
+#: with a 2.2-line period has ~900; more is texture (a field of dots, a lit grille).
+MAX_BANDS = 2048
 #: Work units of measuring one group of bands (:func:`measure`), in the units of
 #: :class:`vlp_sim.vlp.combine.WorkBudget` (one unit: about one window's sharp-disc pass).
 DISC_COST = 0.1
@@ -181,7 +184,8 @@ class _Bands:
 
 def _line_runs(binary):
     """Bright runs line by line: (rows, labels, first, last, pixels) arrays, one entry per
-    (component, line), sorted by component then line; None when nothing is set.
+    (component, line), sorted by component then line; None when nothing is set, or when
+    there are more than :data:`MAX_BANDS` components (texture, not LEDs).
 
     Components are ``cv2.connectedComponents`` labels (8-connectivity); a run spans a
     component's first to last pixel on the line.
@@ -202,8 +206,10 @@ def _line_runs(binary):
     # Components of the set pixels' bounding box only (an LED covers a fraction of
     # its window).
     bx, by, bw, bh = cv2.boundingRect(pts)
-    _, lab = cv2.connectedComponentsWithAlgorithm(np.ascontiguousarray(binary[by:by + bh, bx:bx + bw]), 8,
-                                                  cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    n_lab, lab = cv2.connectedComponentsWithAlgorithm(np.ascontiguousarray(binary[by:by + bh, bx:bx + bw]), 8,
+                                                      cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    if n_lab - 1 > MAX_BANDS:
+        return None
     key = lab.ravel().take((ry - by) * bw + (rx0 - bx)).astype(np.int64) * H + ry
     d = key[1:] - key[:-1]
     if d.size and not (d > 0).all():
