@@ -72,7 +72,7 @@ def _detect_photo(name: str):
         assert img is not None, name
         stats = {}
         _CACHE[name] = detect_leds(img, stats=stats)
-        # The work limit never bites on a real photo (measured: 51-535 of 1122 units).
+        # The work limit never bites on a real photo (measured: 49-419 of 1463 units).
         assert not stats["capped"] and stats["work_used"] < 0.7 * stats["work_limit"], stats
     return _CACHE[name]
 
