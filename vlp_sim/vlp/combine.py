@@ -389,11 +389,13 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         S = cv2.integral(np.ascontiguousarray(native), sdepth=cv2.CV_32S)
     else:
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
-    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak, budget)
+    info = {}
+    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak, budget, info)
     for m in discs:
         disc_stripes(m, p_max, budget)
-    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and _unexplained(
-            roi, bg, discs, r0, c0) < _PEEL_FRACTION * max(m["level"] for m in discs):
+    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and (
+            info["rest_peak"] - bg if info["rest_peak"] is not None else _unexplained(roi, bg, discs, r0, c0)
+    ) < _PEEL_FRACTION * max(m["level"] for m in discs):
         # Sharp striped discs explain the window's light (renders, clean cameras): the
         # envelope path would find the same LEDs, less precisely.
         return discs

@@ -697,14 +697,16 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             "edge_w": float(edge_w), "method": "disc"}
 
 
-def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None):
+def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None):
     """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
 
     ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
     are computed when not given. ``budget`` (an object with ``take(cost) -> bool``,
     :class:`vlp_sim.vlp.combine.WorkBudget`) is asked for :data:`DISC_COST` before each
     group of bands is measured; when it refuses, the window's analysis stops there.
-    Returns the discs (``measure`` dicts).
+    ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
+    found (and their blurred rims), when every band became part of a disc, else None
+    (then the caller has to look for itself). Returns the discs (``measure`` dicts).
     """
     r0, c0 = box
     H, W = roi.shape
@@ -717,6 +719,9 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     out = []
     free = None     # uint8, 1 where no band or found disc explains the pixel yet
     first = None
+    clean = True    # every band so far is part of a disc: ``free`` is what no disc explains
+    if info is not None:
+        info["rest_peak"] = None
     for _ in range(3):
         if free is not None:
             peak = cv2.minMaxLoc(roi, free)[1]
@@ -724,6 +729,8 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             peak = float(roi.max())
         # (A 1 x 5 mean below never exceeds the maximum: these two tests hold for it too.)
         if peak - bg <= floor or (first is not None and peak - bg < _PEEL_FRACTION * first):
+            if info is not None and clean and free is not None:
+                info["rest_peak"] = float(peak)
             break
         binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
         if free is not None:
@@ -749,15 +756,23 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             break
         free = 1 - binary if free is None else free & (1 - binary)
         if int(runs[4].sum()) < 3:
+            clean = False
             continue
         B = _bands(roi, S, bg, runs, edge_valid, origin, d_max)
         if B is None:
+            clean = False
             continue
-        for idx in _group_bands(B, budget=budget):
+        if B.n != int(np.count_nonzero(runs[1][1:] != runs[1][:-1])) + 1:
+            clean = False   # specks dropped: bright pixels no disc will explain
+        groups = _group_bands(B, budget=budget)
+        if sum(len(g) for g in groups) != B.n:
+            clean = False
+        for idx in groups:
             if budget is not None and not budget.take(DISC_COST):
                 return out
             m = measure(B, idx, roi, S, bg, origin, (r0, c0), img_shape, d_min, d_max)
             if m is None:
+                clean = False
                 continue
             out.append(m)
             # Blank the found disc (and its blurred rim) before looking for dimmer LEDs.
