@@ -26,8 +26,8 @@ from vlp_sim.vlp.detection import DetectionCapWarning, detect_leds, work_limit
 #: The stated bound at 512 x 384: no image costs more than this many clean frames of
 #: its size (a clean frame: one striped LED on black). Measured with
 #: ``benchmarks/bench_detection.py --hostile`` (docs/design.md section 15, 2-core
-#: machine under load): at most 61x at 512 x 384 (the three frames below 9-53x) and
-#: 78x at 2048 x 1536 (the full frame of dots below: 31x).
+#: machine under load, two runs): at most 61-68x at 512 x 384 (the three frames below
+#: 9-57x) and 78-85x at 2048 x 1536 (the full frame of dots below: 31-35x).
 MAX_COST_RATIO = 100.0
 
 
