@@ -39,7 +39,7 @@ from .candidates import split_large
 from .disc import analyse_window, merge_boxes
 from .stripes import measure_stripes
 
-__all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "WorkBudget", "window_cost",
+__all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "window_cost",
            "WINDOW_COST", "WINDOW_PX_PER_UNIT", "STRIPES_COST", "NON_BEACON_MAX", "ENVELOPE_MIN_CONF"]
 
 NON_BEACON_MAX = 0.45    # confidence cap of a steady (unmodulated) light
@@ -56,7 +56,8 @@ STREAK_LEVEL = 0.5
 STREAK_CONTRAST = 0.3
 
 
-#: Work units of starting one window (crop, sharp-disc pass): the unit of WorkBudget ...
+#: Work units of starting one window (crop, sharp-disc pass): the unit of
+#: :class:`vlp_sim.vlp.detection.WorkBudget` ...
 WINDOW_COST = 1.0
 #: ... plus one unit per this many pixels of the window (per-pixel passes over it).
 WINDOW_PX_PER_UNIT = 32768
@@ -68,39 +69,6 @@ def window_cost(box) -> float:
 #: Work units of one envelope-normalised stripe fit of a disc's profile (measure_stripes),
 #: plus one per 128 lines of the profile.
 STRIPES_COST = 2.0
-
-
-class WorkBudget:
-    """Work units left for one frame's analysis (detection's bound on work, docs/design.md section 15).
-
-    One unit is about one window's sharp-disc pass (:data:`WINDOW_COST`); a disc
-    measured costs :data:`vlp_sim.vlp.disc.DISC_COST`, a stripe fit of its profile
-    :data:`STRIPES_COST`, a luminaire of the envelope path
-    :data:`vlp_sim.vlp.envelope.LUMINAIRE_COST`. The steps ask before they start
-    (:meth:`take`); what is refused is skipped and counted.
-
-    Parameters
-    ----------
-    units : float
-        Units available.
-    """
-
-    def __init__(self, units: float):
-        self.total = float(units)
-        self.left = float(units)
-        self.refused = 0
-
-    def take(self, cost: float) -> bool:
-        """Spend ``cost`` units if they are left (True), else refuse and count it (False)."""
-        if self.left < cost:
-            self.refused += 1
-            return False
-        self.left -= cost
-        return True
-
-    def spend(self, cost: float) -> None:
-        """Spend ``cost`` units unconditionally (a step that cannot stop half way)."""
-        self.left -= cost
 
 
 def _merge_bands(boxes, max_gap):
@@ -363,7 +331,7 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         Diameter range (px).
     p_max : float
         Longest stripe period searched (lines).
-    budget : WorkBudget, optional
+    budget : vlp_sim.vlp.detection.WorkBudget, optional
         Work left for the frame: discs and luminaires are measured while it lasts.
 
     Returns

@@ -87,17 +87,50 @@ from . import combine, envelope
 from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
 from .disc import MAX_DARK_GAP
 
-__all__ = ["LedObservation", "detect_leds", "work_limit", "DetectionCapWarning", "FEATURES_PAPER",
+__all__ = ["LedObservation", "detect_leds", "work_limit", "WorkBudget", "DetectionCapWarning", "FEATURES_PAPER",
            "FEATURES_EXTENDED", "WORK_UNITS_BASE", "WORK_UNITS_PER_MP"]
 
 #: Work allowed for one frame (:func:`work_limit`), in the units of
-#: :class:`vlp_sim.vlp.combine.WorkBudget` (one unit: about one window's sharp-disc
+#: :class:`WorkBudget` (one unit: about one window's sharp-disc
 #: pass): a base (a frame of nine peaked, glowing bulbs needs ~80-100) plus a share
 #: per megapixel (the development photos use up to 419 of their 1463). Measured bound:
 #: no hostile frame costs more than ~70 clean frames at 512 x 384, ~85 at
 #: 2048 x 1536 (docs/design.md section 15).
 WORK_UNITS_BASE = 120.0
 WORK_UNITS_PER_MP = 40.0
+
+
+class WorkBudget:
+    """Work units left for one frame's analysis (detection's bound on work, docs/design.md section 15).
+
+    One unit is about one window's sharp-disc pass (:data:`vlp_sim.vlp.combine.WINDOW_COST`); a disc
+    measured costs :data:`vlp_sim.vlp.disc.DISC_COST`, a stripe fit of its profile
+    :data:`vlp_sim.vlp.combine.STRIPES_COST`, a luminaire of the envelope path
+    :data:`vlp_sim.vlp.envelope.LUMINAIRE_COST`. The steps ask before they start
+    (:meth:`take`); what is refused is skipped and counted.
+
+    Parameters
+    ----------
+    units : float
+        Units available.
+    """
+
+    def __init__(self, units: float):
+        self.total = float(units)
+        self.left = float(units)
+        self.refused = 0
+
+    def take(self, cost: float) -> bool:
+        """Spend ``cost`` units if they are left (True), else refuse and count it (False)."""
+        if self.left < cost:
+            self.refused += 1
+            return False
+        self.left -= cost
+        return True
+
+    def spend(self, cost: float) -> None:
+        """Spend ``cost`` units unconditionally (a step that cannot stop half way)."""
+        self.left -= cost
 
 
 class DetectionCapWarning(UserWarning):
@@ -355,7 +388,7 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
     counts = {}
     blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
-    budget = combine.WorkBudget(work_limit(H, W))
+    budget = WorkBudget(work_limit(H, W))
     info = {"blobs": counts["blobs"], "blobs_kept": len(blobs), "windows": 0, "windows_analysed": 0,
             "windows_skipped": 0, "work_limit": budget.total, "work_used": 0.0, "steps_refused": 0,
             "capped": counts["blobs"] > len(blobs)}

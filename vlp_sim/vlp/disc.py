@@ -30,7 +30,7 @@ _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fractio
 #: with a 2.2-line period has ~900; more is texture (a field of dots, a lit grille).
 MAX_BANDS = 2048
 #: Work units of measuring one group of bands (:func:`measure`), in the units of
-#: :class:`vlp_sim.vlp.combine.WorkBudget` (one unit: about one window's sharp-disc pass).
+#: :class:`vlp_sim.vlp.detection.WorkBudget` (one unit: about one window's sharp-disc pass).
 DISC_COST = 0.1
 #: Work units of one ellipse tried for a union of bands (a tilted disc).
 ELLIPSE_COST = 0.3
@@ -702,7 +702,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
 
     ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
     are computed when not given. ``budget`` (an object with ``take(cost) -> bool``,
-    :class:`vlp_sim.vlp.combine.WorkBudget`) is asked for :data:`DISC_COST` before each
+    :class:`vlp_sim.vlp.detection.WorkBudget`) is asked for :data:`DISC_COST` before each
     group of bands is measured; when it refuses, the window's analysis stops there.
     ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
     found (and their blurred rims), when every band became part of a disc, else None

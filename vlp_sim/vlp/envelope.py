@@ -74,7 +74,7 @@ BEACON_R2 = 0.5
 BEACON_CYCLES = 1.5
 #: Largest relative standard error of the period.
 BEACON_REL_STD = 0.05
-#: Work units (:class:`vlp_sim.vlp.combine.WorkBudget`) of one core (its fill: plus one
+#: Work units (:class:`vlp_sim.vlp.detection.WorkBudget`) of one core (its fill: plus one
 #: unit per LUMINAIRE_PX_PER_UNIT pixels of the window), of the stripe fit that refills
 #: a thin core, and of a luminaire's support, outline and stripes (both plus one unit
 #: per LINES_PER_UNIT lines of the window, twice for a luminaire: stripe fits cost
@@ -197,7 +197,7 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
     max_luminaires : int
         Most luminaires looked for in the window.
     budget : object, optional
-        Asked (``take(cost) -> bool``, :class:`vlp_sim.vlp.combine.WorkBudget`) before
+        Asked (``take(cost) -> bool``, :class:`vlp_sim.vlp.detection.WorkBudget`) before
         each core (:data:`CORE_COST`) and each luminaire measured
         (:data:`LUMINAIRE_COST`); when it refuses, the search stops.
 
