@@ -2,10 +2,7 @@
 
 The photos are never copied into the repository: these tests read them from
 ``../shared/realdata`` (or ``$VLP_SIM_REALDATA``) and skip, saying why, when the
-folder is absent. Tests of the detector's part of issue 8 (items 1-3: the test
-rig's peaked bulbs, the short 2 kHz discs) are expected to fail until the new
-detector lands: they are marked xfail while ``LedObservation`` lacks the
-``period_std_rows`` field that detector adds, and become plain assertions after.
+folder is absent.
 """
 from __future__ import annotations
 
@@ -21,19 +18,16 @@ import pytest
 import vlp_sim as v
 from vlp_sim.cli import main
 from vlp_sim.io import read_image
-from vlp_sim.vlp.detection import LedObservation
 from vlp_sim.vlp.locate import room_bounds
 
 from helpers import ROOT
 
 REAL = Path(os.environ.get("VLP_SIM_REALDATA", Path(__file__).resolve().parents[1].parent / "shared" / "realdata"))
 LUX = REAL / "luxapose"
-NEW_DETECTOR = "period_std_rows" in getattr(LedObservation, "__dataclass_fields__", {})
 #: The keys of `vlp-sim locate`'s JSON, the same for a render (tests/test_decoder.py) and a photo.
 LOCATE_KEYS = {"status", "position_m", "yaw_deg", "roll_deg", "pitch_deg", "residual_px", "leds_used", "method",
                "reason", "ambiguous", "alternatives", "leds_detected", "leds_identified", "id_method", "leds",
                "time_s", "time_stages_s", "notes"}
-DETECTOR_PENDING = "needs the detector of issue 8 items 1-3 (test-rig bulbs, short 2 kHz discs): not on this branch"
 
 
 @pytest.fixture(scope="module")
@@ -50,12 +44,6 @@ def _scene(name):
 def _obs(scene, info):
     by_f = {led.profile.frequency_hz: led.id for led in scene.leds}
     return [(by_f[led["frequency_hz"]], led["center_px_approx"]) for led in info["leds"]]
-
-
-def _pending(name):
-    """xfail the photos today's detector cannot do (see the module notes)."""
-    if not NEW_DETECTOR and (name.startswith("2014") or "01-25-40-95" in name):
-        pytest.xfail(DETECTOR_PENDING)
 
 
 def test_scenes_match_truth(truth):
@@ -130,15 +118,18 @@ def test_locate_real_photo(truth, name, capsys):
         assert not any(d["led_id"] is not None and np.hypot(d["center_px"][0] - u, d["center_px"][1] - w) < 60
                        for d in out["leds"])
     assert out["id_method"] == "frequency" and set(out) == LOCATE_KEYS
-    _pending(name)
     assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
     assert out["method"] == "pnp" and out["roll_deg"] is not None and out["pitch_deg"] is not None
-    # Issue 8 asks <= 5 px. 18-16-34-97 misses it: its four LEDs leave 6.4 px RMS with the
-    # issue-8 detector's centres and 5.7 px with truth.json's, i.e. ~3 mm at 2.4 m between the
+    # Issue 8 asks <= 5 px. 18-16-34-97 misses it: its four LEDs leave 6.15 px RMS with the
+    # detector's centres and 5.75 px with truth.json's (plain cv2 SQPnP), i.e. ~3 mm at 2.4 m between the
     # rig's nominal layout (or the assumed distortion-free lens) and the photo: not detection.
     assert out["residual_px"] <= (7.0 if "18-16-34-97" in name else 5.0)
     assert out["position_m"][2] < min(led.position_m[2] for led in sc.leds)
     assert len(out["leds_used"]) == len(info["leds"])
+    if len(info["leds"]) >= 4 and name.startswith("2014"):
+        # Four LEDs seen nearly face on: one pose (LM from SQPnP's and IPPE's starts
+        # stopped 1.7 mm / 0.06 deg apart, which once read as two "ambiguous" poses).
+        assert not out["ambiguous"] and not out["alternatives"]
     if "02-08-21-25" in name:
         # Source notes: x ~ -1 to -2, y ~ +0.5 to +1.5, z about 0 (hand estimates): measured
         # (-2.30, 0.24, 0.12) with today's detector, i.e. 0.3 m past the rough x and y notes.
@@ -168,10 +159,7 @@ def test_frequencies_of_the_chandelier_lamps(truth):
     errs.sort()
     assert len(errs) == 18
     assert np.median(errs) < 0.02
-    if NEW_DETECTOR:
-        assert errs[-1] < 0.03
-    else:
-        assert errs[-2] < 0.035      # today's detector: one 2 kHz disc reads 6 % off
+    assert errs[-1] < 0.03
 
 
 @pytest.mark.slow
@@ -188,8 +176,6 @@ def test_row_time_calibration_on_the_chandelier(truth, capsys):
 
 @pytest.mark.slow
 def test_row_time_calibration_on_the_test_rig(truth, capsys):
-    if not NEW_DETECTOR:
-        pytest.xfail(DETECTOR_PENDING)
     photos = [str(LUX / n) for n in truth["photos"] if n.startswith("2014")]
     rc = main(["calibrate-row-time", *photos, "--frequencies", "2000,2500,3000,3500,4000"])
     out = json.loads(capsys.readouterr().out)

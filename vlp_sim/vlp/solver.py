@@ -550,12 +550,21 @@ def _in_bounds(C, bounds) -> bool:
     return all(lo <= c <= hi for c, (lo, hi) in zip(C, bounds))
 
 
+#: Two PnP candidates closer than this (a fraction of the depth, and deg) are one
+#: pose found twice: Levenberg-Marquardt from different starts stops short of the
+#: same minimum by up to ~1e-3 of the depth and ~0.1 deg on a real photo (1.7 mm,
+#: 0.06 deg at 2.4 m on a Luxapose test-rig photo), which is no ambiguity a user
+#: could act on. A planar mirror pose differs by degrees.
+SAME_POSE_DEPTH = 5e-3
+SAME_POSE_DEG = 0.5
+
+
 def _same_pose(a, b, depth: float) -> bool:
     """Two candidates (res, prior, C, R_wc) that are one pose found twice (from different starts)."""
-    if np.linalg.norm(a[2] - b[2]) > max(1e-3, 1e-4 * depth):
+    if np.linalg.norm(a[2] - b[2]) > max(1e-3, SAME_POSE_DEPTH * depth):
         return False
     cos = (np.trace(a[3].T @ b[3]) - 1.0) / 2.0
-    return cos > math.cos(math.radians(0.05))
+    return cos > math.cos(math.radians(SAME_POSE_DEG))
 
 
 def _solve_pnp(px, pts, camera: Camera, tilt, has_dist, seeds=(), bounds=None):
