@@ -20,8 +20,10 @@ from ..io import json_bytes, to_jsonable
 from ..sim.led import Codebook, check_resolvable, load_codebook
 from ..sim.scene import Scene, check_scene, check_scene_parts, load_scene, parse_camera, parse_render
 from ..sim.sensor import load_sensor
+from .randomize import Randomization, RandomDraw, apply_randomization, parse_randomization
 
 __all__ = ["PoseSampling", "Perturbation", "DatasetConfig", "load_dataset_config", "parse_perturbation",
+           "check_randomization",
            "parse_card", "check_dataset_physics", "PERTURB_TRUNCATION", "MAX_FRAMES", "MAX_SHARDS"]
 
 #: As-built errors are Gaussians truncated at this many sigma (docs/design.md
@@ -82,6 +84,7 @@ class DatasetConfig:
     workers: int
     raw: dict
     card: dict = dataclasses.field(default_factory=dict)  # [card]: licence, creator, date, split (not in digest)
+    randomize: Randomization = dataclasses.field(default_factory=Randomization)  # [randomize]: realism ranges
 
     @property
     def n_poses(self) -> int:
@@ -107,6 +110,7 @@ class DatasetConfig:
             "codebook": None if self.codebook is None else {
                 "name": self.codebook.name, "profiles": [self.codebook[i].to_dict() for i in self.codebook.ids]},
             "assign": self.assign, "perturb": dataclasses.asdict(self.perturb),
+            **({"randomize": self.randomize.to_dict()} if self.randomize.any else {}),
             "scene": {
                 "name": sc.name, "room": dataclasses.asdict(sc.room), "ambient_radiance": sc.ambient_radiance,
                 "leds": [{"id": led.id, "position_m": led.position_m, "diameter_m": led.diameter_m,
@@ -217,6 +221,37 @@ def check_dataset_physics(cfg: DatasetConfig, err=None) -> None:
                 camera_top_m=z_top)
 
 
+def check_randomization(rnd: Randomization, scene: Scene, err) -> None:
+    """Refuse ``[randomize]`` ranges whose extremes give a camera, luminaire or sensor the scene checks refuse.
+
+    Every corner of the box is not needed: each parameter is checked at its low and
+    at its high end with the others at their low ends, which is where the bounds of
+    the scene's own keys (:func:`vlp_sim.sim.scene.check_scene_parts`) bite.
+    ``jpeg_quality`` needs an 8-bit or processed-colour output (a JPEG holds 8 bits).
+    """
+    if not rnd.any:
+        return
+    s = scene.sensor
+    if "jpeg_quality" in rnd.ranges and s.output != "rgb" and s.adc_bits > 8:
+        raise err("jpeg_quality", f"JPEG holds 8 bits: the scene's {s.output} output of a {s.adc_bits}-bit ADC "
+                  "would lose its low bits (set [sensor] adc_bits = 8 or output = 'rgb')")
+    low = {k: lo for k, (lo, hi) in rnd.ranges.items()}
+    for key, (lo, hi) in rnd.ranges.items():
+        for v in (lo, hi):
+            vals = dict(low, **{key: v})
+            vals = {k: (int(x) if k == "jpeg_quality" else x) for k, x in vals.items()}
+            if "color_jitter" in vals:
+                vals["color_gains"] = (1.0 - vals["color_jitter"],) * 3
+            if "white_balance_jitter" in vals:
+                vals["white_balance_gains"] = (1.0 - vals["white_balance_jitter"],) * 3
+            try:
+                sc, leds, cam = apply_randomization(RandomDraw(vals), scene, scene.leds, scene.camera)
+                check_scene_parts(cam, leds, sc.sensor, sc.render, sc.ambient_radiance,
+                                  lambda part, m: err(key, f"at {v:g}: {m}"))
+            except (TypeError, ValueError) as exc:
+                raise err(key, f"at {v:g}: {exc}") from None
+
+
 def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections: tuple = ()) -> DatasetConfig:
     """Load and validate a dataset (or experiment) config.
 
@@ -235,7 +270,7 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     data = load_toml(path)
     root = Section(data, path)
     root.allow(["schema", "kind", "name", "description", "scene", "seed", "frames", "frames_per_pose", "shard_size",
-                "write_exr", "camera", "sensor", "render", "leds", "pose", "frame", "perturb", "run", "card",
+                "write_exr", "camera", "sensor", "render", "leds", "pose", "frame", "perturb", "randomize", "run", "card",
                 *other_sections])
     root.integer("schema", 1, min=1, max=1)
     k = root.string("kind", kind, choices=["dataset", "experiment"])
@@ -356,6 +391,9 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     fs.finish()
 
     perturb = parse_perturbation(root.section("perturb", optional=True))
+    rs = root.section("randomize", optional=True)
+    randomize = parse_randomization(rs)
+    check_randomization(randomize, scene, lambda key, m: rs.error(key, m))
 
     card = parse_card(root.section("card", optional=True))
 
@@ -373,6 +411,6 @@ def load_dataset_config(path: str | Path, kind: str = "dataset", other_sections:
     root.mark_read(*other_sections)
     root.finish()
     cfg = DatasetConfig(name, path, scene, seed, frames, fpp, shard, write_exr, poses, exposure, codebook, assign,
-                        perturb, scheduler, workers, data, card)
+                        perturb, scheduler, workers, data, card, randomize)
     check_dataset_physics(cfg)
     return cfg

@@ -20,6 +20,7 @@ from ..seeds import plan_rng
 from ..sim.camera import Camera, Pose
 from ..sim.frame import FrameRenderer
 from .config import PERTURB_TRUNCATION, DatasetConfig
+from .randomize import apply_randomization, draw_randomization
 
 __all__ = ["PoseSpec", "pose_spec", "frame_exposure", "render_shard_frames", "run_dataset_shard", "table_rows",
            "FRAME_COLUMNS", "LED_COLUMNS"]
@@ -104,18 +105,31 @@ def _frame_renderer(cfg: DatasetConfig):
 
 
 def render_shard_frames(cfg: DatasetConfig, shard: int):
-    """Yield ``(frame_index, Frame)`` for every frame of one shard (reusing pose bases)."""
-    fr = _frame_renderer(cfg)
+    """Yield ``(frame_index, Frame)`` for every frame of one shard (reusing pose bases).
+
+    With ``[randomize]`` each pose renders a scene of its own (luminaire, lens and
+    sensor as drawn, :mod:`vlp_sim.data.randomize`), through a renderer built for it.
+    """
+    fr = None if cfg.randomize.any else _frame_renderer(cfg)
     bases = None
     current = None
+    drawn = None
     for i in cfg.shard_frames(shard):
         p = i // cfg.frames_per_pose
         if p != current:
             spec = pose_spec(cfg, p)
-            bases = fr.bases(spec.pose, cfg.seed, p, camera=spec.camera, leds=spec.leds, scene_check=False)
+            leds, camera = spec.leds, spec.camera
+            if cfg.randomize.any:
+                draw = draw_randomization(cfg.randomize, cfg.seed, p)
+                scene_p, leds, camera = apply_randomization(draw, cfg.scene, leds, camera)
+                fr = FrameRenderer(scene_p)
+                drawn = draw.to_dict()
+            bases = fr.bases(spec.pose, cfg.seed, p, camera=camera, leds=leds, scene_check=False)
             current = p
         extra = {"dataset": {"name": cfg.name, "frame": i, "pose_index": p, "shard": shard,
                              "grid_point": spec.grid_point}}
+        if drawn is not None:
+            extra["randomize"] = drawn
         frame = fr.frame(bases, cfg.seed, i, exposure_s=frame_exposure(cfg, i), extra_labels=extra,
                          map_leds=spec.map_leds)
         yield i, frame
