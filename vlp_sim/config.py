@@ -222,9 +222,12 @@ class Section:
 
     def range(self, name: str, default: Any = _MISSING, *, min: float | None = None,
               max: float | None = None, doc: str | None = None, units: str | None = None) -> tuple[float, float]:
-        """A closed interval ``[lo, hi]`` given as a 2-array (or one number for lo = hi)."""
+        """A closed interval ``[lo, hi]`` given as a 2-array (or one number for lo = hi); None when unset and ``default`` is None."""
         self._declare(name, "range", default, doc, units, min=min, max=max)
         v = self._raw(name, default)
+        if v is None and default is None:
+            self._seen.add(name)
+            return None  # an optional range left unset
         if isinstance(v, tuple):
             v = list(v)
         if isinstance(v, (int, float)) and not isinstance(v, bool):

@@ -195,6 +195,8 @@ DESCRIPTIONS = {
     ("load_dataset_config", "exposure_s"): ("exposure drawn per frame from [low, high]", "s",
                                             "the camera's exposure_s"),
     ("load_dataset_config", "perturb"): ("as-built errors drawn per pose", None),
+    ("load_dataset_config", "randomize"): ("realism parameters drawn per pose from [low, high] ranges "
+                                           "(domain randomisation; vlp_sim/data/randomize.py)", None),
     ("load_dataset_config", "card"): ("what the dataset card says of the data: licence, creator, date, split",
                                       None),
     ("load_dataset_config", "run"): ("where the work runs (the command line's --workers / --scheduler win)", None),

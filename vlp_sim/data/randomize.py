@@ -97,10 +97,10 @@ def parse_randomization(sec: Section) -> Randomization:
     """Read a ``[randomize]`` table: each key a range ``[low, high]`` (see the module docstring)."""
     ranges = {}
     for key, (lo, hi, units, doc) in _RANGES.items():
-        if not sec.has(key):
-            continue
-        r = sec.range(key, min=lo, max=hi, doc=f"{doc}; [low, high] drawn per pose (unset: the scene's)",
+        r = sec.range(key, None, min=lo, max=hi, doc=f"{doc}; drawn per pose (unset: the scene's value)",
                       units=units)
+        if r is None:
+            continue
         if key == "jpeg_quality" and not all(float(v).is_integer() for v in r):
             raise sec.error(key, f"expected whole numbers (JPEG quality 1-100), got {list(r)}")
         if key == "brightness" and r[0] <= 0:
