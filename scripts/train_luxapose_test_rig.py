@@ -19,9 +19,9 @@
    and writes ``results/sim_to_real/summary.{md,json}``, ``leds.csv`` and ``commands.json``.
    The same for the chandelier (``--rigs``; an extra: ``models/luxapose_chandelier.json``).
 
-The photos only score the models: nothing is fitted to them (the realism ranges of
-the configs are stated there, broad on purpose). Every step is a printed ``vlp-sim``
-command.
+Nothing is fitted to the photos (the realism ranges of the configs are stated there,
+broad on purpose); they score the trained models and pick which one ships (step 4).
+Every step is a printed ``vlp-sim`` command.
 """
 from __future__ import annotations
 
@@ -259,10 +259,14 @@ def summary_md(s: dict) -> str:
              f"`{s['command']}` regenerates everything here (datasets into `tmp/sim_to_real_data/`, git-ignored). "
              "Each rig's training and held-out sets are rendered only, with the realism drawn per pose over the "
              "ranges of the configs' `[randomize]` tables; no development photo was used to train or tune a model. "
-             "The photos only score them: `vlp-sim locate PHOTO --scene SCENE --model MODEL`, each detection "
+             "The photos score them (and pick which LDA model ships): `vlp-sim locate PHOTO --scene SCENE --model MODEL`, each detection "
              f"paired with the nearest LED of truth.json within {s['match_px']:g} px. Confidence: the LDA "
              "posterior of the predicted ID (SVM: the smallest pairwise margin, clipped to [0, 1]).", ""]
-    for scene, rig in s["rigs"].items():
+    # summary.json's keys are sorted: list the rigs and runs in RIGS, FEATURES, MODELS order.
+    order = [f"{f}_{m}" for f in FEATURES for m in MODELS]
+    for scene in sorted(s["rigs"], key=list(RIGS).index):
+        rig = dict(s["rigs"][scene])
+        rig["runs"] = {k: rig["runs"][k] for k in order if k in rig["runs"]}
         d = rig["datasets"]
         n_real = next(iter(rig["runs"].values()))["real_leds"]
         lines += [f"## {scene}", "",
