@@ -53,6 +53,11 @@ def rendered_frame(scene_path: str):
     return frame.codes, truth
 
 
+#: The stated bound of docs/design.md section 15: no frame costs more than this many
+#: clean frames of its size.
+HOSTILE_BOUND = 100.0
+
+
 def synthetic_frame():
     """Two sharp discs with closed-form PWM row weights, Poisson + read noise (8 bit)."""
     H, W, t_row = 1536, 2048, 2e-5
@@ -181,7 +186,8 @@ def bench_hostile(sizes=((384, 512), (1536, 2048))):
                 print(f"{w}x{h} {name:22s} {1e3 * t:8.2f} ms = {t / t_clean:6.1f} clean frames ({1e3 * t_clean:.2f} ms) | "
                       f"work {stats['work_used']:6.1f} of {stats['work_limit']:.0f} units{' (capped)' if stats['capped'] else ''}")
     worst = {f"{w}x{h}": max(r["ratio"] for r in rows if r["size"] == [w, h]) for h, w in sizes}
-    print("worst ratio per size:", worst)
+    print("worst ratio per size:", worst, "(stated bound: 100 clean frames,",
+          "met)" if max(worst.values()) <= HOSTILE_BOUND else "NOT met)")
     return {"frames": rows, "worst_ratio": worst}
 
 

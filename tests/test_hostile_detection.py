@@ -13,7 +13,6 @@ LED; the 512 x 384 crop used below about 1.5 s (~1500 clean frames).
 """
 from __future__ import annotations
 
-import time
 import warnings
 
 import cv2
@@ -23,12 +22,12 @@ import pytest
 from vlp_sim.vlp.candidates import MAX_BLOBS
 from vlp_sim.vlp.detection import DetectionCapWarning, detect_leds, work_limit
 
-#: The stated bound at 512 x 384: no image costs more than this many clean frames of
-#: its size (a clean frame: one striped LED on black). Measured with
-#: ``benchmarks/bench_detection.py --hostile`` (docs/design.md section 15, 2-core
-#: machine under load, two runs): at most 61-68x at 512 x 384 (the three frames below
-#: 9-57x) and 78-85x at 2048 x 1536 (the full frame of dots below: 31-35x).
-MAX_COST_RATIO = 100.0
+# The stated bound in time, which the work limit keeps (docs/design.md section 15): no
+# image costs more than 100 clean frames of its size (a clean frame: one striped LED
+# on black). These tests count work units against the limit, which is deterministic;
+# the time ratio is printed by ``benchmarks/bench_detection.py --hostile`` (2-core
+# machine under load, two runs): at most 61-68x at 512 x 384 (the three frames below
+# 9-57x) and 78-85x at 2048 x 1536 (the full frame of dots below: 31-35x).
 
 
 def dots(h: int, w: int, pitch: int = 16, diameter: int = 8) -> np.ndarray:
@@ -48,23 +47,36 @@ def clean(h: int, w: int) -> np.ndarray:
     return img
 
 
-def _cost(img, repeats: int = 3) -> float:
-    best = float("inf")
+def _work(img) -> tuple:
+    """(work units spent, work limit) of one detection: counted, not timed, so the
+    bound holds on a loaded machine too; the seconds they cost are the benchmark's
+    (``bench_detection.py --hostile``)."""
+    stats = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionCapWarning)
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            detect_leds(img)
-            best = min(best, time.perf_counter() - t0)
-    return best
+        detect_leds(img, stats=stats)
+    return stats["work_used"], stats["work_limit"]
+
+
+#: A step may start with a unit or so left and finish past the limit, never by much.
+OVERRUN_UNITS = 8.0
 
 
 @pytest.mark.parametrize("pitch,diameter", [(16, 8), (40, 16), (40, 24)])
 def test_many_dots_cost_at_most_a_stated_multiple_of_a_clean_frame(pitch, diameter):
     h, w = 384, 512
-    t_clean = _cost(clean(h, w))
-    t_dots = _cost(dots(h, w, pitch, diameter))
-    assert t_dots <= MAX_COST_RATIO * max(t_clean, 1e-3), (t_dots, t_clean)
+    used_clean, limit = _work(clean(h, w))
+    used, _ = _work(dots(h, w, pitch, diameter))
+    assert 0 < used_clean < limit
+    assert used <= limit + OVERRUN_UNITS, (used, limit)
+
+
+def test_full_frame_of_dots_is_bounded():
+    """The 2048 x 1536 frame that took 145 s: within the same limit."""
+    used_clean, limit = _work(clean(1536, 2048))
+    used, _ = _work(dots(1536, 2048))
+    assert 0 < used_clean < limit
+    assert used <= limit + OVERRUN_UNITS, (used, limit)
 
 
 def test_the_cap_is_reported():
@@ -74,7 +86,7 @@ def test_the_cap_is_reported():
         detect_leds(dots(384, 512, 40, 16), stats=stats)
     assert stats["capped"] and stats["work_limit"] == pytest.approx(work_limit(384, 512))
     # A step may start with a unit or so left and finish past the limit, never by much.
-    assert stats["work_used"] <= stats["work_limit"] + 8.0
+    assert stats["work_used"] <= stats["work_limit"] + OVERRUN_UNITS
     assert stats["windows_skipped"] > 0 or stats["steps_refused"] > 0
     stats = {}
     with pytest.warns(DetectionCapWarning, match="128 of 768 candidate regions kept"):
@@ -85,13 +97,6 @@ def test_the_cap_is_reported():
         obs = detect_leds(clean(384, 512), stats=stats)
     assert len(obs) == 1 and not stats["capped"] and stats["windows_skipped"] == 0
     assert 0 < stats["work_used"] < stats["work_limit"]
-
-
-def test_full_frame_of_dots_is_bounded():
-    """The 2048 x 1536 frame that took 145 s: within the same bound."""
-    t_clean = _cost(clean(1536, 2048))
-    t_dots = _cost(dots(1536, 2048), repeats=1)
-    assert t_dots <= MAX_COST_RATIO * max(t_clean, 1e-3), (t_dots, t_clean)
 
 
 def test_brightest_windows_first():
