@@ -157,6 +157,39 @@ def test_dask_cluster_gives_identical_files(smoke_dataset, tmp_path):
     assert json.loads((out / "timing.json").read_text())["scheduler"] == addr
 
 
+#: experiments/hall_dataset.toml (the cluster benchmark's 400-luminaire hall) at a test's size:
+#: 6 frames of 160 x 120 (f = 300 px: 2-4 luminaires in view), 2 per pose, a shard per pose.
+HALL_TINY = {"frames = 2000": "frames = 6", "frames_per_pose = 80": "frames_per_pose = 2",
+             "shard_size = 80": "shard_size = 2", "[pose]": "[camera]\nwidth = 160\nheight = 120\n"
+             "focal_length_px = 300.0\n\n[pose]"}
+
+
+@pytest.mark.slow
+def test_hall_through_a_dask_cluster_is_byte_identical_and_leaves_no_process(tmp_path):
+    """The hall's 400-luminaire config through `dask scheduler` + two workers: the same bytes as
+    one local worker, and no process (nannies' workers included) left after the block."""
+    psutil = pytest.importorskip("psutil")
+    pytest.importorskip("distributed")
+    text = (ROOT / "experiments" / "hall_dataset.toml").read_text()
+    for old, new in HALL_TINY.items():
+        assert old in text
+        text = text.replace(old, new)
+    cfg = tmp_path / "hall_tiny.toml"
+    cfg.write_text(text)
+    generate_dataset(cfg, tmp_path / "local", workers=1)
+    cluster = loopback_cluster(2, memory_limit="2GiB")
+    with cluster as addr:
+        procs = [psutil.Process(p.pid) for p in cluster.procs]
+        procs += [c for p in procs for c in p.children(recursive=True)]   # nannies' worker processes
+        assert len(procs) >= 5      # scheduler, two nannies, their two workers
+        assert main(["dataset", str(cfg), "--out", str(tmp_path / "dask"), "--scheduler", addr]) == 0
+    assert tree_bytes(tmp_path / "dask") == tree_bytes(tmp_path / "local")
+    assert validate_dataset(tmp_path / "dask") == []
+    assert json.loads((tmp_path / "local" / "card.json").read_text())["counts"]["led_observations"] > 0
+    gone, alive = psutil.wait_procs(procs, timeout=5)
+    assert alive == []
+
+
 def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
     port = _free_port()
     rc = main(["dataset", str(SMOKE), "--out", str(tmp_path / "x"), "--scheduler", f"tcp://127.0.0.1:{port}"])

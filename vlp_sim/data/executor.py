@@ -131,7 +131,9 @@ def run_tasks(fn, cfg, tasks: list, workers: int = 1, scheduler: str | None = No
     -----
     At most ``2 x workers`` tasks (local) or ``2 x threads`` tasks (Dask, at
     least 16) are submitted ahead of the results, so a run of a million shards
-    costs no more to start than one of ten.
+    costs no more to start than one of ten. On Dask the config is scattered to
+    the workers once and the client fetches results from the workers directly
+    (:func:`_direct_to_workers`), so the scheduler carries only task messages.
     """
     if not tasks:
         return
@@ -177,9 +179,14 @@ def _run_dask(fn, cfg, tasks, scheduler: str, timeout_s: float):
                               "(--scheduler-timeout)") from None
         window = max(16, 2 * sum(client.nthreads().values()))
         it = iter(tasks)
+        prefix = f"vlp-{cfg.digest()[:12]}-{fn.__name__}"
+        # The config goes to each worker once (a worker that joins later fetches it from a
+        # peer), not inside every task: a hall's config pickles to ~50 kB, as much as a
+        # shard of small frames returns (benchmarks/bench_cluster.py).
+        cfg_ref = client.scatter(cfg, broadcast=True, hash=False)
 
         def submit(t):
-            return client.submit(fn, cfg, t, key=f"vlp-{cfg.digest()[:12]}-{fn.__name__}-{t}", pure=False)
+            return client.submit(fn, cfg_ref, t, key=f"{prefix}-{t}", pure=False)
 
         ac = as_completed([submit(t) for t in itertools.islice(it, window)], loop=client.loop)
         for fut in ac:
@@ -190,6 +197,24 @@ def _run_dask(fn, cfg, tasks, scheduler: str, timeout_s: float):
             fut.release()
     finally:
         client.close()
+
+
+def _direct_to_workers() -> bool:
+    """Whether the client fetches results from the workers themselves (default: yes).
+
+    distributed's default (``distributed.client.direct-to-workers: null``) has the
+    scheduler fetch each result and relay it: every shard's frames (~0.7 MB a
+    2048 x 1536 frame) would cross the scheduler twice and load its one event
+    loop with all of the cluster's output. Direct fetching leaves the scheduler
+    only task messages (benchmarks/bench_cluster.py measures both). Where the
+    workers cannot be reached from the submitting machine, set
+    ``DASK_DISTRIBUTED__CLIENT__DIRECT_TO_WORKERS=False`` (or the same key in a
+    Dask config file): an explicit setting wins.
+    """
+    import dask
+
+    setting = dask.config.get("distributed.client.direct-to-workers", None)
+    return True if setting is None else bool(setting)
 
 
 def _connect(address: str, timeout_s: float):
@@ -208,7 +233,8 @@ def _connect(address: str, timeout_s: float):
 
     def target():
         try:
-            box["client"] = Client(address, timeout=timeout_s, set_as_default=False)
+            box["client"] = Client(address, timeout=timeout_s, set_as_default=False,
+                                   direct_to_workers=_direct_to_workers())
         except BaseException as exc:  # noqa: BLE001 - reported below, in this thread
             box["error"] = exc
 
@@ -233,17 +259,51 @@ class loopback_cluster:
 
         with loopback_cluster(2) as address:
             generate_dataset(cfg, out, scheduler=address)
+
+    Parameters
+    ----------
+    n_workers : int
+        ``dask worker`` processes (each a nanny and its worker process, one thread).
+    timeout_s : float
+        Limit (s) on the scheduler starting and the workers joining.
+    memory_limit : str, optional
+        ``--memory-limit`` of each worker (e.g. ``"2GiB"``; default: Dask's, the
+        machine's memory shared out).
+    log_dir : path, optional
+        Folder for ``scheduler.log`` and ``worker-N.log`` (default: discarded).
+
+    Notes
+    -----
+    Each command runs in its own process group, and leaving the block (normally
+    or by an exception) ends every group, nannies' worker processes included:
+    SIGTERM, then SIGKILL to what is left after 20 s. ``procs`` holds the
+    ``Popen`` objects (scheduler first) while the block runs.
     """
 
-    def __init__(self, n_workers: int = 2, timeout_s: float = 60.0):
+    def __init__(self, n_workers: int = 2, timeout_s: float = 60.0, memory_limit: str | None = None,
+                 log_dir: str | Path | None = None):
         self.n_workers = n_workers
         self.timeout_s = timeout_s
+        self.memory_limit = memory_limit
+        self.log_dir = None if log_dir is None else Path(log_dir)
         self.procs: list = []
+        self._logs: list = []
+
+    def _start(self, args: list, log: str):
+        import subprocess
+
+        if self.log_dir is None:
+            out = subprocess.DEVNULL
+        else:
+            out = open(self.log_dir / log, "wb")  # noqa: SIM115 - closed in __exit__
+            self._logs.append(out)
+        # A session of its own: __exit__ ends the whole group (a nanny's worker process too).
+        self.procs.append(subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                           start_new_session=True))
 
     def __enter__(self) -> str:
         import shutil
         import socket
-        import subprocess
 
         dask = Path(sys.executable).with_name("dask")
         if not dask.exists():
@@ -255,10 +315,11 @@ class loopback_cluster:
             sock.bind(("127.0.0.1", 0))
             port = sock.getsockname()[1]
         self.address = f"tcp://127.0.0.1:{port}"
-        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
         try:
-            self.procs.append(subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                                "--no-dashboard"], **quiet))
+            if self.log_dir is not None:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+            self._start([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                        "scheduler.log")
             deadline = time.time() + self.timeout_s
             while True:
                 try:
@@ -268,9 +329,10 @@ class loopback_cluster:
                     if time.time() > deadline:
                         raise VlpSimError("the loopback Dask scheduler did not start") from None
                     time.sleep(0.2)
+            limit = [] if self.memory_limit is None else ["--memory-limit", str(self.memory_limit)]
             for i in range(self.n_workers):
-                self.procs.append(subprocess.Popen([str(dask), "worker", self.address, "--nworkers", "1",
-                                                    "--nthreads", "1", "--no-dashboard", "--name", f"w{i}"], **quiet))
+                self._start([str(dask), "worker", self.address, "--host", "127.0.0.1", "--nworkers", "1",
+                             "--nthreads", "1", "--no-dashboard", "--name", f"w{i}", *limit], f"worker-{i}.log")
             from distributed import Client
             with Client(self.address, timeout=self.timeout_s) as c:
                 c.wait_for_workers(self.n_workers, timeout=self.timeout_s)
@@ -280,16 +342,32 @@ class loopback_cluster:
         return self.address
 
     def __exit__(self, *exc) -> bool:
-        import subprocess
+        import signal
 
-        for p in self.procs[::-1]:
-            p.terminate()
+        def signal_groups(sig):
+            for p in self.procs:
+                try:
+                    os.killpg(p.pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    pass   # the group is gone already
+
+        # Workers first, so that they do not try to reconnect to a vanished scheduler.
+        for p in self.procs[:0:-1] + self.procs[:1]:
+            if p.poll() is None:
+                p.terminate()
+        signal_groups(signal.SIGTERM)
+        deadline = time.monotonic() + 20.0
         for p in self.procs:
             try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        self.procs = []
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: killed below
+                pass
+        signal_groups(signal.SIGKILL)   # a nanny's worker left behind, or a command that ignored SIGTERM
+        for p in self.procs:
+            p.wait()
+        for f in self._logs:
+            f.close()
+        self.procs, self._logs = [], []
         return False
 
 
