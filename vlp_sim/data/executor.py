@@ -183,7 +183,13 @@ def _run_dask(fn, cfg, tasks, scheduler: str, timeout_s: float):
         # The config goes to each worker once (a worker that joins later fetches it from a
         # peer), not inside every task: a hall's config pickles to ~50 kB, as much as a
         # shard of small frames returns (benchmarks/bench_cluster.py).
-        cfg_ref = client.scatter(cfg, broadcast=True, hash=False)
+        try:
+            cfg_ref = client.scatter(cfg, broadcast=True, hash=False)
+        except OSError:
+            # The workers cannot be reached from here (NAT, a firewall): let the scheduler
+            # relay everything, results included, rather than time out on every shard.
+            client.direct_to_workers = False
+            cfg_ref = client.scatter(cfg, broadcast=True, hash=False, direct=False)
 
         def submit(t):
             return client.submit(fn, cfg_ref, t, key=f"{prefix}-{t}", pure=False)
@@ -207,9 +213,10 @@ def _direct_to_workers() -> bool:
     2048 x 1536 frame) would cross the scheduler twice and load its one event
     loop with all of the cluster's output. Direct fetching leaves the scheduler
     only task messages (benchmarks/bench_cluster.py measures both). Where the
-    workers cannot be reached from the submitting machine, set
+    workers cannot be reached from the submitting machine, the first transfer
+    (scattering the config) fails and :func:`_run_dask` falls back to relaying;
     ``DASK_DISTRIBUTED__CLIENT__DIRECT_TO_WORKERS=False`` (or the same key in a
-    Dask config file): an explicit setting wins.
+    Dask config file) skips the attempt: an explicit setting wins.
     """
     import dask
 
