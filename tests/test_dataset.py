@@ -158,7 +158,7 @@ def test_dask_cluster_gives_identical_files(smoke_dataset, tmp_path):
 
 
 #: experiments/hall_dataset.toml (the cluster benchmark's 400-luminaire hall) at a test's size:
-#: 6 frames of 160 x 120 (f = 300 px: 2-4 luminaires in view), 2 per pose, a shard per pose.
+#: 6 frames of 160 x 120 (f = 300 px: a few luminaires in view), 2 per pose, a shard per pose.
 HALL_TINY = {"frames = 2000": "frames = 6", "frames_per_pose = 80": "frames_per_pose = 2",
              "shard_size = 80": "shard_size = 2", "[pose]": "[camera]\nwidth = 160\nheight = 120\n"
              "focal_length_px = 300.0\n\n[pose]"}
