@@ -154,7 +154,8 @@ def test_dask_cluster_gives_identical_files(smoke_dataset, tmp_path):
         out = tmp_path / "dask"
         assert main(["dataset", str(SMOKE), "--out", str(out), "--scheduler", addr]) == 0
     assert tree_bytes(out) == tree_bytes(smoke_dataset)
-    assert json.loads((out / "timing.json").read_text())["scheduler"] == addr
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["scheduler"] == addr and timing["workers"] is None   # no local processes
 
 
 #: experiments/hall_dataset.toml (the cluster benchmark's 400-luminaire hall) at a test's size:

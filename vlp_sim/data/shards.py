@@ -218,7 +218,8 @@ def execute_shards(cfg: DatasetConfig, out: Path, fn, kind: str, workers: int, s
     rendered = cfg.frames - done_frames
     return {"wall_s": round(wall, 3), "frames_rendered": rendered, "frames_resumed": done_frames,
             "frames_per_s": round(rendered / wall, 3) if wall > 0 and rendered else None,
-            "workers": workers, "scheduler": scheduler or "local", "shards_run": len(todo),
+            # On a cluster the scheduler's workers render, not local processes.
+            "workers": None if scheduler else workers, "scheduler": scheduler or "local", "shards_run": len(todo),
             "backend": sorted(v for v in variants if v)}
 
 
