@@ -32,7 +32,7 @@ NEW_DETECTOR = "period_std_rows" in getattr(LedObservation, "__dataclass_fields_
 #: The keys of `vlp-sim locate`'s JSON, the same for a render (tests/test_decoder.py) and a photo.
 LOCATE_KEYS = {"status", "position_m", "yaw_deg", "roll_deg", "pitch_deg", "residual_px", "leds_used", "method",
                "reason", "ambiguous", "alternatives", "leds_detected", "leds_identified", "id_method", "leds",
-               "time_s", "time_stages_s", "notes"}
+               "time_s", "time_stages_s", "notes", "leds_dropped", "checks"}
 DETECTOR_PENDING = "needs the detector of issue 8 items 1-3 (test-rig bulbs, short 2 kHz discs): not on this branch"
 
 

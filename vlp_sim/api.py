@@ -132,20 +132,34 @@ def _wraps_locate(name):
 
 
 @_wraps_locate("locate")
-def locate(image, scene, model=None, method="auto", gravity=None):
+def locate(image, scene, model=None, method="auto", gravity=None, near_xy=None):
     from .vlp.locate import locate as _impl
 
     _locate_args("locate", image, scene, model, method, gravity)
-    return _impl(image, scene, model, method, gravity)
+    return _impl(image, scene, model, method, gravity, _near("locate", near_xy))
 
 
 @_wraps_locate("locate_detailed")
 def locate_detailed(image, scene, model=None, method="auto", gravity=None, camera: Camera | None = None,
-                    min_confidence: float = 0.3):
+                    min_confidence: float = 0.3, near_xy=None):
     from .vlp.locate import locate_detailed as _impl
 
     _locate_args("locate_detailed", image, scene, model, method, gravity, camera, min_confidence)
-    return _impl(image, scene, model, method, gravity, camera, min_confidence)
+    return _impl(image, scene, model, method, gravity, camera, min_confidence,
+                 near_xy=_near("locate_detailed", near_xy))
+
+
+def _near(fn: str, near_xy):
+    """``near_xy`` as two finite floats (m), or None."""
+    if near_xy is None:
+        return None
+    try:
+        x, y = (float(c) for c in near_xy)
+    except (TypeError, ValueError):
+        raise TypeError(f"{fn}: near_xy must be (x, y) in metres, got {near_xy!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"{fn}: near_xy must be finite, got {near_xy!r}")
+    return (x, y)
 
 
 @functools.wraps(_led.load_codebook)

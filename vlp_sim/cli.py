@@ -30,7 +30,7 @@ EXIT_CODES = """exit status:
 
 # Options whose values may start with '-' (negative coordinates): argparse would
 # take "-0.3,0.1,0,90" for an option, so such values are glued on as "--pose=...".
-_SIGNED_VALUE_OPTIONS = {"--pose", "--tilt", "--gravity", "--velocity", "--angular-velocity"}
+_SIGNED_VALUE_OPTIONS = {"--pose", "--tilt", "--gravity", "--velocity", "--angular-velocity", "--near"}
 
 
 def _glue_signed_values(argv: list[str]) -> list[str]:
@@ -209,12 +209,20 @@ def cmd_locate(args) -> int:
     img = read_image(args.image)
     check_image_size(img, scene.camera, args.image)
     gravity = tuple(parse_floats(args.gravity, [2], "--gravity ROLL_DEG,PITCH_DEG")) if args.gravity else None
-    res = locate_detailed(img, scene, model, args.method, gravity, tolerance=args.tolerance)
+    near = tuple(parse_floats(args.near, [2], "--near X,Y")) if args.near else None
+    res = locate_detailed(img, scene, model, args.method, gravity, tolerance=args.tolerance, near_xy=near)
     fix = res.fix
     print(json.dumps(res.to_dict(), sort_keys=True))
+    if fix.status == "suspect":
+        print(f"vlp-sim locate: suspect fix: {fix.reason}", file=sys.stderr)
+        return LOCATE_SUSPECT
     if not fix.ok:
         print(f"vlp-sim locate: no fix: {fix.reason}", file=sys.stderr)
     return 0 if fix.ok else 1
+
+
+#: Exit status of ``vlp-sim locate`` for a pose that failed a plausibility gate ("suspect").
+LOCATE_SUSPECT = 3
 
 
 def cmd_calibrate_row_time(args) -> int:
@@ -416,6 +424,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pose solver: auto (PnP with 3+ LEDs, exact with 2), exact (two-LED closed form), "
                         "paper (Guan et al. Eqs. 1-12), pnp (OpenCV, 3+ LEDs) (default auto)")
     p.add_argument("--gravity", metavar="ROLL_DEG,PITCH_DEG", help="camera tilt from an IMU (deg; default none)")
+    p.add_argument("--near", metavar="X,Y",
+                   help="prior camera position (m), known to within half the ID reuse distance: chooses where a "
+                        "building's repeated IDs were seen (default none: several placements give a suspect fix)")
+    p.epilog += ("\n  3  locate only: a pose was found but failed a plausibility gate (\"status\": \"suspect\"; "
+                 "the reason is on stderr and in the JSON)\n\n\"ok\" means every gate passed: drives inside the "
+                 "codebook's acceptance region, camera in the room and below the lights, residual within its "
+                 "chi-square bound (docs/design.md section 20).")
 
     p = _sub(sub, "calibrate-row-time", "estimate a camera's row time from photos of LEDs of known frequency "
              "(JSON on stdout)",

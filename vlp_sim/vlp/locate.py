@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -26,8 +27,10 @@ from ..errors import VlpSimError
 from ..resources import data_dir
 from ..sim.scene import Scene
 from .decoder import DEFAULT_TOLERANCE, FrequencyDecoder, is_frequency_only, measured_frequency
-from .detection import LedObservation, detect_leds
-from .solver import Fix, solve_pose
+from .consensus import consensus_fix
+from .detection import DetectionCapWarning, LedObservation, detect_leds
+from .gates import centre_sigma_px, drive_candidates
+from .solver import Fix
 
 #: ``model`` value that selects the frequency decoder instead of a trained classifier.
 FREQUENCY = "frequency"
@@ -279,7 +282,8 @@ class LocateResult:
 
 def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "auto",
                     gravity: tuple | None = None, camera=None, min_confidence: float = 0.3,
-                    tolerance: float = DEFAULT_TOLERANCE, row_time_se_s: float = 0.0) -> LocateResult:
+                    tolerance: float = DEFAULT_TOLERANCE, row_time_se_s: float = 0.0,
+                    near_xy: tuple | None = None) -> LocateResult:
     """:func:`locate` with the detections, IDs and stage timings.
 
     Parameters
@@ -302,9 +306,20 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
     min_confidence : float
         Detections below this confidence (e.g. stripeless reflections) are ignored.
     tolerance : float
-        The decoder's frequency tolerance (relative; :class:`~vlp_sim.vlp.decoder.FrequencyDecoder`).
+        The decoder's frequency tolerance (relative; :class:`~vlp_sim.vlp.decoder.FrequencyDecoder`),
+        also the drive acceptance region of the classifier's IDs (:func:`~vlp_sim.vlp.gates.drive_candidates`).
     row_time_se_s : float
         Standard error of the camera's row time (s), for the decoder.
+    near_xy : (x, y), optional
+        Prior camera position (m), known to within half the ID reuse distance:
+        chooses between the placements of a building whose IDs repeat
+        (:mod:`vlp_sim.vlp.consensus`).
+
+    Returns
+    -------
+    LocateResult
+        Its ``fix`` is gated (:mod:`vlp_sim.vlp.gates`): "ok", "suspect" or
+        "failed" with the reason.
 
     Raises
     ------
@@ -314,6 +329,77 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
     """
     cam = camera or scene.camera
     check_image_size(image, cam)
+    t0 = time.perf_counter()
+    problem = exposure_problem(image)
+    if problem:
+        return LocateResult(Fix.failed(problem), (), (), time.perf_counter() - t0, 0.0, 0.0, (),
+                            id_method(scene, model), row_time_s=cam.row_time_s)
+    stage = identify_stage(image, scene, model, cam, min_confidence, tolerance, row_time_se_s)
+    t1 = time.perf_counter()
+    fix, used = solve_stage(stage, scene, cam, method, gravity, near_xy)
+    t2 = time.perf_counter()
+    return stage.result(fix, used, stage.t_detect_s, stage.t_identify_s, t2 - t1)
+
+
+@dataclass
+class IdentifyStage:
+    """Detections with their candidate IDs: what :func:`solve_stage` needs (internal to locate and experiments)."""
+
+    how: str
+    found: int
+    dets: list
+    hyps: list
+    decoded: tuple
+    predicted: tuple
+    notes: list
+    row_time_s: float
+    min_confidence: float
+    t_detect_s: float = 0.0
+    t_identify_s: float = 0.0
+    capped: bool = False
+
+    def result(self, fix, used, t_detect, t_identify, t_solve) -> LocateResult:
+        ident = tuple(IdentifiedLed(int(lid), self.dets[k].center_px, self.dets[k]) for k, lid, _ in
+                      sorted(used, key=lambda a: a[1]))
+        fix = self.explain(fix)
+        notes = list(self.notes) + [f"dropped LED at ({d['center_px'][0]:.0f}, {d['center_px'][1]:.0f}) px "
+                                    f"(ID {d['led_id']}): {d['reason']}" for d in fix.dropped]
+        return LocateResult(fix, ident, tuple(self.dets), t_detect, t_identify, t_solve, tuple(notes), self.how,
+                            self.decoded, self.predicted, self.row_time_s)
+
+    def explain(self, fix):
+        """The fix with a failure reason that says what the detection and identification found."""
+        if fix.status != "failed":
+            return fix
+        if not self.dets:
+            weak = self.found - len(self.dets)
+            return replace(fix, reason="no LED detected in the image" + (
+                f" ({weak} candidate{'s' if weak > 1 else ''} below detection confidence {self.min_confidence:g})"
+                if weak else ""))
+        n_id = sum(1 for h in self.hyps if h)
+        if not n_id and self.how == FREQUENCY:
+            return replace(fix, reason="no LED identified: " + _why_none(self.decoded))
+        if not n_id:
+            return replace(fix, reason=f"no LED identified: {len(self.dets)} detected, none with a drive inside the "
+                                       "codebook's acceptance region for the ID the classifier gave")
+        if self.how == FREQUENCY:
+            left = [d for d in self.decoded if d.status in ("refused", "ambiguous")]
+            if left:
+                what = ", ".join(f"{d.frequency_hz:.0f} Hz ({100 * d.error_rel:+.1f} % from {d.nominal_hz:g})"
+                                 for d in left)
+                return replace(fix, reason=f"{n_id} LED(s) identified, not identified: {what}; {fix.reason}")
+        return fix
+
+
+def identify_stage(image, scene: Scene, model, cam, min_confidence: float = 0.3,
+                   tolerance: float = DEFAULT_TOLERANCE, row_time_se_s: float = 0.0) -> IdentifyStage:
+    """Detect the LEDs and give each its candidate IDs (the drive gate of :mod:`vlp_sim.vlp.gates`).
+
+    A detection's candidates are the decoder's or classifier's ID, when its
+    measured drive lies inside that ID's acceptance region, then the other IDs
+    whose regions hold it (at most :data:`MAX_HYPOTHESES`); an LED whose drive
+    lies in no region gets none and is not used.
+    """
     how = id_method(scene, model)
     if how == FREQUENCY:
         if scene.codebook is None:
@@ -322,42 +408,87 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
                                    tolerance=tolerance)
     else:
         clf = load_model(model, scene)
-    led_map = scene.led_map()
+    known = {led.id for led in scene.leds}
     t0 = time.perf_counter()
-    problem = exposure_problem(image)
-    if problem:
-        return LocateResult(Fix.failed(problem), (), (), time.perf_counter() - t0, 0.0, 0.0, (), how,
-                            row_time_s=cam.row_time_s)
-    found = detect_leds(image, rolling_axis=cam.rolling_axis)
+    stats: dict = {}
+    with warnings.catch_warnings():
+        # Surfaced as a note of the fix instead (below).
+        warnings.simplefilter("ignore", DetectionCapWarning)
+        found = detect_leds(image, rolling_axis=cam.rolling_axis, stats=stats)
     dets = [d for d in found if d.confidence >= min_confidence]
     t1 = time.perf_counter()
+    notes = []
+    if stats.get("capped"):
+        notes.append(f"detection work cap reached: {stats.get('windows_skipped', 0)} window(s), "
+                     f"{stats.get('blobs', 0) - stats.get('blobs_kept', 0)} candidate region(s) and "
+                     f"{stats.get('steps_refused', 0)} step(s) skipped; LEDs may be missing from the fix")
     decoded, predicted = (), ()
     if how == FREQUENCY:
         decoded = tuple(decoder.decode_all(dets))
-        ident, notes = identify_by_frequency(dets, decoded, led_map)
+        tops = [d.led_id if d.status in ("identified", "ambiguous") else None for d in decoded]
     else:
-        ident, notes, predicted = _classify(dets, clf, led_map)
-        predicted = tuple(predicted)
+        predicted = tuple(int(i) for i in clf.predict_observations(dets)) if dets else ()
+        tops = list(predicted)
+    hyps = []
+    cb = scene.codebook
+    for k, (obs, top) in enumerate(zip(dets, tops)):
+        acc = drive_candidates(obs, cb, cam.row_time_s, tolerance, row_time_se_s) if cb is not None else None
+        if acc is None:  # codewords: the drive is not read from the stripes; trust the ID
+            h = [top] if top is not None else []
+        else:
+            inside = [i for i, _ in acc]
+            h = ([top] if top in inside else []) + [i for i in inside if i != top]
+            if how != FREQUENCY and top is not None and top not in inside:
+                f, _ = measured_frequency(obs, cam.row_time_s)
+                where = f"{f:.0f} Hz, duty {obs.duty_ratio:.2f}" if f else "no stripe period"
+                notes.append(f"LED at ({obs.center_px[0]:.0f}, {obs.center_px[1]:.0f}) px classified as ID {top}, "
+                             f"but its drive ({where}) lies outside that ID's acceptance region"
+                             + (f"; candidates {inside}" if inside else "; not used"))
+            if how == FREQUENCY and decoded[k].status != "identified":
+                h = [i for i in h if decoded[k].status == "ambiguous"]
+        unknown = [i for i in h if i not in known]
+        if unknown:
+            notes.append(f"LED identified as ID {unknown[0]}, which the map lacks")
+        hyps.append([i for i in h if i in known][:MAX_HYPOTHESES])
     t2 = time.perf_counter()
-    fix = solve_pose([(i.led_id, i.center_px) for i in ident], led_map, cam, method=method, gravity=gravity,
-                     bounds=room_bounds(scene))
-    t3 = time.perf_counter()
-    if not fix.ok:
-        if not dets:
-            weak = len(found) - len(dets)
-            fix = replace(fix, reason="no LED detected in the image" + (
-                f" ({weak} candidate{'s' if weak > 1 else ''} below detection confidence {min_confidence:g})"
-                if weak else ""))
-        elif not ident and how == FREQUENCY:
-            fix = replace(fix, reason="no LED identified: " + _why_none(decoded))
-        elif how == FREQUENCY:
-            left = [d for d in decoded if d.status in ("refused", "ambiguous")]
-            if left:
-                what = ", ".join(f"{d.frequency_hz:.0f} Hz ({100 * d.error_rel:+.1f} % from {d.nominal_hz:g})"
-                                 for d in left)
-                fix = replace(fix, reason=f"{len(ident)} LED(s) identified, not identified: {what}; {fix.reason}")
-    return LocateResult(fix, tuple(ident), tuple(dets), t1 - t0, t2 - t1, t3 - t2, tuple(notes), how,
-                        decoded, predicted, cam.row_time_s)
+    return IdentifyStage(how, len(found), dets, hyps, decoded, predicted, notes, cam.row_time_s, min_confidence,
+                         t1 - t0, t2 - t1, bool(stats.get("capped")))
+
+
+#: Candidate IDs kept per detection.
+MAX_HYPOTHESES = 3
+
+
+def scene_geometry(scene: Scene, cam) -> dict:
+    """What consensus needs of a scene, computed once: ID -> positions (m), reuse and view distances (m)."""
+    key = (id(scene), id(cam))
+    if _GEOM_CACHE.get("key") != key:
+        pos: dict = {}
+        for led in scene.leds:
+            pos.setdefault(led.id, []).append(led.position_m)
+        pos = {k: np.asarray(v, float).reshape(-1, 3) for k, v in pos.items()}
+        reuse = scene.id_reuse_distance_m() if scene.ids_repeat else math.inf
+        view = math.inf
+        if scene.ids_repeat:
+            # Widest ceiling patch in view: the image diagonal from the floor, plus a luminaire's size.
+            zmax = max(p[2] for v in pos.values() for p in v) + ROOM_MARGIN * max(scene.room.size_m)
+            half = math.hypot(cam.width, cam.height) / 2.0 / min(cam.fx, cam.fy)
+            view = 2.0 * zmax * half + 1.0
+        _GEOM_CACHE.clear()
+        _GEOM_CACHE.update(key=key, positions=pos, reuse=reuse, view=view, bounds=room_bounds(scene))
+    return _GEOM_CACHE
+
+
+_GEOM_CACHE: dict = {}
+
+
+def solve_stage(stage: IdentifyStage, scene: Scene, cam, method="auto", gravity=None, near_xy=None) -> tuple:
+    """The gated consensus fix of an :class:`IdentifyStage` (:func:`~vlp_sim.vlp.consensus.consensus_fix`)."""
+    g = scene_geometry(scene, cam)
+    px = [d.center_px for d in stage.dets]
+    sig = [centre_sigma_px(d) for d in stage.dets]
+    return consensus_fix(px, sig, stage.hyps, g["positions"], cam, method, gravity, g["bounds"], near_xy,
+                         g["reuse"], g["view"], [d.confidence for d in stage.dets])
 
 
 def _why_none(decoded) -> str:
@@ -372,7 +503,8 @@ def _why_none(decoded) -> str:
     return "; ".join(parts) or "nothing decoded"
 
 
-def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gravity: tuple | None = None) -> Fix:
+def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gravity: tuple | None = None,
+           near_xy: tuple | None = None) -> Fix:
     """Camera pose from one image of the scene's LEDs.
 
     Detects the LEDs (:func:`vlp_sim.detect_leds`), identifies them (frequency
@@ -391,11 +523,14 @@ def locate(image: np.ndarray, scene: Scene, model=None, method: str = "auto", gr
         ``auto`` (PnP with 3+ LEDs, exact with 2), ``exact``, ``paper`` or ``pnp``.
     gravity : (roll_deg, pitch_deg), optional
         IMU tilt (deg).
+    near_xy : (x, y), optional
+        Prior position (m) where IDs repeat (see :func:`locate_detailed`).
 
     Returns
     -------
     Fix
         ``status`` "ok" with ``position_m`` (m), ``yaw_deg`` (and roll and pitch
-        with PnP), or "failed" with a reason.
+        with PnP) when every plausibility gate passed (:mod:`vlp_sim.vlp.gates`);
+        "suspect" (a pose, with the reason it is doubtful) or "failed" with a reason.
     """
-    return locate_detailed(image, scene, model, method, gravity).fix
+    return locate_detailed(image, scene, model, method, gravity, near_xy=near_xy).fix

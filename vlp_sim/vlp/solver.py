@@ -85,8 +85,12 @@ class Fix:
 
     Parameters
     ----------
-    status : {"ok", "failed"}
-        Whether a pose was computed.
+    status : {"ok", "suspect", "failed"}
+        "ok": a pose that passed every plausibility gate
+        (:mod:`vlp_sim.vlp.gates`); "suspect": a pose, but one gate failed or
+        could not be tested (``reason`` says which); "failed": no plausible pose.
+        The solver itself returns only "ok" or "failed"; :func:`vlp_sim.locate`
+        applies the gates.
     position_m : (3,) ndarray or None
         Camera centre in world coordinates (m); ``None`` when failed.
     yaw_deg : float or None
@@ -114,6 +118,12 @@ class Fix:
     alternatives : tuple of dict
         Those other poses: ``position_m``, ``yaw_deg``, ``roll_deg``,
         ``pitch_deg``, ``residual_px`` (m, deg, px).
+    dropped : tuple of dict
+        Detections the consensus left out of the fix (:mod:`vlp_sim.vlp.consensus`):
+        ``center_px``, ``led_id`` (the ID it was given, or None), ``reason``.
+    checks : dict
+        The gates' numbers (``chi2``, ``dof``, ``chi2_bound``,
+        ``residual_bound_px``, ``failed_gates``); empty when not gated.
     """
 
     status: str
@@ -127,10 +137,14 @@ class Fix:
     pitch_deg: float | None = None
     ambiguous: bool = False
     alternatives: tuple = ()
+    dropped: tuple = ()
+    checks: dict = None
 
     def __post_init__(self):
-        if self.status not in ("ok", "failed"):
-            raise ValueError(f"Fix.status must be 'ok' or 'failed', got {self.status!r}")
+        if self.status not in ("ok", "suspect", "failed"):
+            raise ValueError(f"Fix.status must be 'ok', 'suspect' or 'failed', got {self.status!r}")
+        if self.checks is None:
+            object.__setattr__(self, "checks", {})
         if self.position_m is not None:
             object.__setattr__(self, "position_m", np.asarray(self.position_m, float).reshape(3))
         object.__setattr__(self, "leds_used", tuple(_plain(i) for i in self.leds_used))
@@ -151,13 +165,16 @@ class Fix:
 
     @property
     def ok(self) -> bool:
-        """True when a pose was computed."""
+        """True when a pose was computed (and, after the gates, passed them)."""
         return self.status == "ok"
 
     @property
     def pose(self) -> Pose | None:
-        """The fix as a :class:`~vlp_sim.camera.Pose` (tilt zero where not known), or None."""
-        if not self.ok:
+        """The fix as a :class:`~vlp_sim.camera.Pose` (tilt zero where not known), or None.
+
+        A suspect fix has a pose too (its position is kept for the caller to judge).
+        """
+        if self.position_m is None or self.yaw_deg is None:
             return None
         return Pose.from_degrees(*self.position_m, self.yaw_deg,
                                  self.roll_deg or 0.0, self.pitch_deg or 0.0)
@@ -181,6 +198,8 @@ class Fix:
             "reason": self.reason,
             "ambiguous": bool(self.ambiguous),
             "alternatives": [dict(a) for a in self.alternatives],
+            "leds_dropped": [dict(d) for d in self.dropped],
+            "checks": dict(self.checks),
         }
 
 

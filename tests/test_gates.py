@@ -1,0 +1,220 @@
+"""Plausibility gates and consensus (issue 10 item 1, issue 12 item 3): "ok" only when consistent."""
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+import vlp_sim as v
+from vlp_sim.cli import main
+from vlp_sim.errors import VlpSimError
+from vlp_sim.vlp.consensus import consensus_fix
+from vlp_sim.vlp.gates import BELOW_LIGHTS_M, gate_fix, gate_batch, residual_check
+from vlp_sim.vlp.locate import room_bounds
+from vlp_sim.vlp.solver import Fix
+
+from helpers import PAPER_SCENE, ROOT, with_profiles
+
+MODEL = ROOT / "models" / "paper_rig.json"
+
+
+@pytest.fixture(scope="module")
+def rig_frame(paper_renderer):
+    pose = v.Pose.from_degrees(-0.2, 0.1, 0.2, 40.0)
+    return pose, paper_renderer.frame(paper_renderer.bases(pose, seed=5), seed=5)
+
+
+def test_rig_frame_is_ok(paper_scene, rig_frame):
+    """The reference: an untouched frame passes every gate (so the refusals below are the gates' doing)."""
+    pose, frame = rig_frame
+    fix = v.locate(frame.codes, paper_scene)
+    assert fix.status == "ok", fix.reason
+    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.005
+
+
+@pytest.mark.parametrize("how", ["crop", "pad"])
+def test_cropped_or_padded_by_200_px_is_never_ok(paper_scene, rig_frame, tmp_path, capsys, how):
+    _, frame = rig_frame
+    img = frame.codes
+    img = img[200:, 200:] if how == "crop" else cv2.copyMakeBorder(img, 0, 200, 0, 200, cv2.BORDER_CONSTANT, value=0)
+    with pytest.raises(VlpSimError, match=r"2048 x 1536 px.*not resized or cropped"):
+        v.locate(img, paper_scene)
+    p = tmp_path / "f.png"
+    cv2.imwrite(str(p), img)
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    cap = capsys.readouterr()
+    assert rc == 2 and '"ok"' not in cap.out and "2048 x 1536" in cap.err
+
+
+def test_512x384_with_the_rig_scene_is_refused(paper_scene, rig_frame, tmp_path, capsys):
+    _, frame = rig_frame
+    small = cv2.resize(frame.codes, (512, 384), interpolation=cv2.INTER_AREA)
+    p = tmp_path / "small.png"
+    cv2.imwrite(str(p), small)
+    rc = main(["locate", str(p), "--scene", str(PAPER_SCENE)])
+    cap = capsys.readouterr()
+    assert rc == 2 and cap.out == "" and "512 x 384 px but the camera is 2048 x 1536" in cap.err
+
+
+@pytest.mark.parametrize("model", [None, MODEL])
+def test_drives_not_in_the_codebook_never_give_ok(paper_scene, model):
+    """LEDs 15 % off every codebook frequency: the decoder refuses them, and the classifier's IDs
+    fail the drive gate (their stripes lie outside the acceptance region of the ID it gave)."""
+    odd = with_profiles(paper_scene, {1: (2300.0, 0.5), 2: (3450.0, 0.3)})
+    fr = v.FrameRenderer(odd)
+    pose = v.Pose.from_degrees(0.1, -0.1, 0.3, 70.0)
+    frame = fr.frame(fr.bases(pose, seed=2), seed=2)
+    res = v.locate_detailed(frame.codes, paper_scene, model)
+    assert len(res.detections) == 2
+    assert res.fix.status == "failed" and "no LED identified" in res.fix.reason, res.fix.reason
+    if model is not None:
+        assert sum("outside that ID's acceptance region" in n for n in res.notes) == 2, res.notes
+
+
+def _fix(pos, ids=(1, 2, 3), ambiguous=False):
+    return Fix("ok", np.asarray(pos, float), 10.0, 0.1, ids, "exact", ambiguous=ambiguous)
+
+
+def test_gate_outside_the_room_fails(paper_scene):
+    b = room_bounds(paper_scene)
+    f, info = gate_fix(_fix([5.0, 0.0, 0.2]), [0.1] * 3, [0.5] * 3, [2.0] * 3, b, 4)
+    assert f.status == "failed" and "outside the room" in f.reason and f.position_m is None
+    assert info["failed_gates"] == ["room"]
+
+
+def test_gate_above_the_lights_fails(paper_scene):
+    b = ((-5, 5), (-5, 5), (-1, 5))
+    f, _ = gate_fix(_fix([0.0, 0.0, 2.0 - BELOW_LIGHTS_M / 2]), [0.1] * 3, [0.5] * 3, [2.0, 2.2, 2.4], b, 4)
+    assert f.status == "failed" and "below the lowest LED" in f.reason
+    f, _ = gate_fix(_fix([0.0, 0.0, 1.0]), [0.1] * 3, [0.5] * 3, [2.0, 2.2, 2.4], b, 4)
+    assert f.status == "ok"
+
+
+def test_gate_residual_bound_and_redundancy():
+    b = ((-5, 5), (-5, 5), (-1, 5))
+    # 3 LEDs, 4 parameters: 2 dof; 99.9 % of chi2(2) is 13.8, i.e. 2.15 sigma RMS at equal sigmas.
+    rc = residual_check([1.0, 1.0, 1.0], [1.0] * 3, 4)
+    assert rc["dof"] == 2 and rc["chi2_bound"] == pytest.approx(13.8155, abs=1e-3) and rc["passed"]
+    assert rc["residual_bound_px"] == pytest.approx(math.sqrt(13.8155 / 3), abs=1e-3)
+    f, info = gate_fix(_fix([0, 0, 1]), [3.0, 2.0, 2.0], [1.0] * 3, [2.0] * 3, b, 4)
+    assert f.status == "suspect" and "exceeds" in f.reason and info["failed_gates"] == ["residual"]
+    # 3 LEDs and 6 parameters (PnP without gravity): nothing to test, so not ok.
+    f, _ = gate_fix(_fix([0, 0, 1]), [0.0] * 3, [1.0] * 3, [2.0] * 3, b, 6)
+    assert f.status == "suspect" and "no redundancy" in f.reason
+    # Two LEDs, exact: the pair has no redundancy either, but that is the two-LED method; it passes.
+    f, _ = gate_fix(_fix([0, 0, 1], ids=(1, 2)), [0.0] * 2, [1.0] * 2, [2.0] * 2, b, 4)
+    assert f.status == "ok"
+
+
+def test_gate_batch_matches_gate_fix():
+    b = ((-1, 1), (-1, 1), (0, 3))
+    P = np.array([[0, 0, 1], [2, 0, 1], [0, 0, 2.98], [np.nan] * 3])
+    in_room, below = gate_batch(P, [3.0] * 4, b)
+    assert in_room.tolist() == [True, False, True, False] and below.tolist() == [True, True, False, False]
+
+
+# -- consensus on exact projections of a many-light scene ------------------------------------
+
+@pytest.fixture(scope="module")
+def office():
+    return v.load_scene(ROOT / "scenes" / "office_4x4.toml")
+
+
+def _project(scene, pose, leds, sigma_px, rng):
+    cam = scene.camera
+    P = np.array([led.position_m for led in leds])
+    uv = cam.project(P, pose) + rng.normal(0, sigma_px, (len(leds), 2))
+    keep = [(led, tuple(p)) for led, p in zip(leds, uv) if 0 <= p[0] < cam.width and 0 <= p[1] < cam.height]
+    return keep
+
+
+def _positions(scene):
+    out = {}
+    for led in scene.leds:
+        out.setdefault(led.id, []).append(led.position_m)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("gravity", [True, False])
+def test_one_wrong_id_among_five_is_dropped(office, gravity):
+    rng = np.random.default_rng(4)
+    pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0, 2.0, -3.0)
+    seen = _project(office, pose, office.leds, 0.2, rng)[:5]
+    assert len(seen) == 5
+    px = [p for _, p in seen]
+    ids = [[led.id] for led, _ in seen]
+    others = sorted({led.id for led in office.leds} - {i[0] for i in ids})
+    ids[2] = [others[0]]                          # LED 2 gets an ID of a luminaire elsewhere
+    g = (2.0, -3.0) if gravity else None
+    fix, used = consensus_fix(px, [0.6] * 5, ids, _positions(office), office.camera, "auto", g,
+                              room_bounds(office))
+    assert fix.status == "ok", fix.reason
+    assert others[0] not in fix.leds_used and len(fix.leds_used) == 4
+    assert [d["led_id"] for d in fix.dropped] == [others[0]]
+    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.01
+
+
+def test_second_choice_id_is_used(office):
+    """A detection whose first ID is wrong but whose second is right is kept with the second."""
+    rng = np.random.default_rng(5)
+    pose = v.Pose.from_degrees(-0.2, 0.4, 0.8, 200.0)
+    seen = _project(office, pose, office.leds, 0.2, rng)[:4]
+    px = [p for _, p in seen]
+    wrong = sorted({led.id for led in office.leds} - {led.id for led, _ in seen})[0]
+    ids = [[led.id] for led, _ in seen]
+    ids[1] = [wrong, seen[1][0].id]
+    fix, _ = consensus_fix(px, [0.6] * 4, ids, _positions(office), office.camera, "exact", (0.0, 0.0),
+                           room_bounds(office))
+    assert fix.status == "ok" and sorted(fix.leds_used) == sorted(led.id for led, _ in seen) and not fix.dropped
+
+
+@pytest.mark.parametrize("gravity", [True, False])
+def test_three_leds_with_a_wrong_id_are_never_a_wrong_ok(office, gravity):
+    rng = np.random.default_rng(6)
+    for trial in range(6):
+        pose = v.Pose.from_degrees(rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0, 1.5), rng.uniform(0, 360),
+                                   1.0, -2.0)
+        seen = _project(office, pose, office.leds, 0.2, rng)[:3]
+        if len(seen) < 3:
+            continue
+        px = [p for _, p in seen]
+        ids = [[led.id] for led, _ in seen]
+        ids[trial % 3] = [sorted({led.id for led in office.leds} - {i[0] for i in ids})[trial]]
+        fix, _ = consensus_fix(px, [0.6] * 3, ids, _positions(office), office.camera, "auto",
+                               (1.0, -2.0) if gravity else None, room_bounds(office))
+        if fix.status == "ok":
+            assert np.linalg.norm(fix.position_m - pose.position_m) < 0.05, (trial, fix)
+
+
+def test_hall_repeated_ids_need_a_prior():
+    """IDs repeat every 8 m on a periodic tiling: the neighbours make the IDs consistent but every tile
+    copy fits, so without a prior the fix is suspect with the placements; a prior picks the right one."""
+    hall = v.load_scene(ROOT / "scenes" / "hall_20x20.toml")
+    rng = np.random.default_rng(7)
+    pose = v.Pose.from_degrees(2.3, -1.4, 1.2, 75.0, 1.0, 2.0)
+    seen = _project(hall, pose, hall.leds, 0.2, rng)
+    assert 6 <= len(seen) <= 20
+    px = [p for _, p in seen]
+    ids = [[led.id] for led, _ in seen]
+    cam = hall.camera
+    view = 2 * 4.2 * math.hypot(cam.width, cam.height) / 2 / cam.fx + 1
+    args = (px, [0.6] * len(px), ids, _positions(hall), cam, "exact", (1.0, 2.0), room_bounds(hall))
+    fix, _ = consensus_fix(*args, reuse_m=8.0, view_m=view)
+    assert fix.status == "suspect" and "placements" in fix.reason and fix.ambiguous
+    near = (pose.position_m[0] + 1.5, pose.position_m[1] - 1.5)
+    fix, _ = consensus_fix(*args, near_xy=near, reuse_m=8.0, view_m=view)
+    assert fix.status == "ok", fix.reason
+    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.01
+    fix, _ = consensus_fix(*args, near_xy=(near[0] + 8.0, near[1]), reuse_m=8.0, view_m=view)
+    assert fix.status != "ok" or np.linalg.norm(fix.position_m - pose.position_m) < 0.01
+
+
+def test_locate_json_carries_checks_and_dropped(paper_scene, rig_frame, tmp_path, capsys):
+    _, frame = rig_frame
+    p = frame.save(tmp_path)["png"]
+    assert main(["locate", str(p), "--scene", str(PAPER_SCENE)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["status"] == "ok" and res["leds_dropped"] == [] and "failed_gates" in res["checks"]
