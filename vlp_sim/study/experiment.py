@@ -37,8 +37,9 @@ from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, r
 from ..sim.scene import check_scene_parts
 from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
-from ..vlp.locate import load_model, locate_detailed
-from ..vlp.solver import solve_pose
+from ..vlp.gates import gate_batch
+from ..vlp.locate import FREQUENCY, identify_stage, load_model, room_bounds, solve_stage
+from ..vlp.solver import Fix, solve_pose
 from ..vlp.solver_batch import solve_pose_batch
 from .plots import experiment_figures, sweep_figures
 from .sweeps import load_sweep, sweep_dataset, sweep_poses
@@ -77,7 +78,7 @@ class ScenarioRun:
 
     def resolved(self) -> dict:
         model_hash = None
-        if self.model and Path(self.model).exists():
+        if self.model and self.model != FREQUENCY and Path(self.model).exists():
             model_hash = sha256_file(self.model, MAX_MODEL_BYTES, "model")[0]
         return {"scenario": self.name, "dataset": self.dataset.resolved(), "solvers": list(self.solvers),
                 "model": self.model, "model_sha256": model_hash}
@@ -164,7 +165,9 @@ def _experiment_model(root: Section, base: DatasetConfig) -> str:
     from ..vlp.classifier import LedIdClassifier
 
     cb = base.codebook if base.assign == "random" else base.scene.codebook
-    ids = sorted(cb.ids) if base.assign == "random" else sorted(led.id for led in base.scene.leds)
+    ids = sorted(cb.ids) if base.assign == "random" else sorted({led.id for led in base.scene.leds})
+    if root.has("model") and root.raw("model") == FREQUENCY:
+        return FREQUENCY
     if root.has("model") and root.raw("model"):
         path = root.resource("model", "models")
         key = "model"
@@ -193,7 +196,7 @@ def _experiment_model(root: Section, base: DatasetConfig) -> str:
 FIX_COLUMNS = ["scenario", "frame", "pose_index", "grid_ix", "grid_iy", "grid_iz", "repeat", "true_x_m", "true_y_m",
                "true_z_m", "true_yaw_deg", "true_roll_deg", "true_pitch_deg", "solver", "status", "reason",
                "x_m", "y_m", "z_m", "yaw_deg", "error_3d_m", "error_2d_m", "error_z_m", "yaw_error_deg",
-               "residual_px", "n_detected", "true_ids", "ids_used", "ids_correct", "t_detect_s", "t_classify_s",
+               "residual_px", "n_detected", "n_in_view", "n_used", "n_dropped", "true_ids", "ids_used", "ids_correct", "t_detect_s", "t_classify_s",
                "t_solve_s", "t_fix_s"]
 
 
@@ -201,58 +204,98 @@ def _wrap(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
 
+#: Where a scene's IDs repeat, each frame is located with a prior position this far (m) from
+#: the truth, in a direction drawn from the frame's seed: what a previous fix or a coarse
+#: radio position gives, well inside half the reuse distance (docs/design.md section 20).
+PRIOR_OFFSET_M = 2.0
+
+
 def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     """Render and locate one shard of a scenario; return its fix rows (writes nothing).
 
-    Every frame is detected and classified as ``vlp-sim locate`` does; the
-    identified LEDs of all the shard's frames are then solved per solver in one
-    batch (:func:`vlp_sim.vlp.solver_batch.solve_pose_batch`: two-LED exact fixes
-    vectorised, the rest one at a time), so ``t_solve_s`` is the batch's time
-    per fix.
+    Every frame is detected and identified as ``vlp-sim locate`` does
+    (:func:`vlp_sim.vlp.locate.identify_stage`) and solved per solver through
+    the same consensus and plausibility gates; frames of exactly two LEDs with
+    one candidate each (IDs unique) take the batch fast path instead
+    (:func:`vlp_sim.vlp.solver_batch.solve_pose_batch`, two-LED exact fixes
+    vectorised, then the vectorised room and below-the-lights gates of
+    :func:`vlp_sim.vlp.gates.gate_batch`), so ``t_solve_s`` of those is the
+    batch's time per fix.
     """
     ds = run.dataset
     scene = ds.scene  # the nominal scene: what the user's map and calibration say
-    model = load_model(run.model, scene)
-    led_map = scene.led_map()
+    cam = scene.camera
+    model = FREQUENCY if run.model == FREQUENCY else load_model(run.model, scene)
+    led_map = None if scene.ids_repeat else scene.led_map()
+    bounds = room_bounds(scene)
     frames = []
     for i, frame in render_shard_frames(ds, shard):
         p = i // ds.frames_per_pose
         spec = pose_spec(ds, p)
-        res = locate_detailed(frame.codes, scene, model, method="exact")
-        frames.append((i, p, spec, res, sorted(led["id"] for led in frame.labels["leds"] if led["visible"]),
-                       int(_ids_correct(res, frame.labels))))
-    pairs = [[(x.led_id, x.center_px) for x in res.identified] for _i, _p, _s, res, _t, _c in frames]
+        st = identify_stage(frame.codes, scene, model, cam)
+        vis = [led for led in frame.labels["leds"] if led["visible"] and led["pixel"] is not None]
+        near = None
+        if scene.ids_repeat:
+            a = np.random.default_rng([ds.seed, i, 7]).uniform(0.0, 2.0 * np.pi)
+            near = (spec.pose.position_m[0] + PRIOR_OFFSET_M * np.cos(a),
+                    spec.pose.position_m[1] + PRIOR_OFFSET_M * np.sin(a))
+        frames.append((i, p, spec, st, vis, near))
+    fast = [led_map is not None and sum(1 for h in st.hyps if h) == 2 and all(len(h) <= 1 for h in st.hyps)
+            for _i, _p, _s, st, _v, _n in frames]
     solved = {}
     for solver in run.solvers:
         method = "exact" if solver == "exact+imu" else solver
-        gravity = ([(spec.pose.roll_deg, spec.pose.pitch_deg) for _i, _p, spec, *_ in frames]
-                   if solver == "exact+imu" else None)
+        imu = solver == "exact+imu"
+        out = [None] * len(frames)
+        idx = [k for k, f in enumerate(fast) if f]
         t0 = time.perf_counter()
-        fixes = solve_pose_batch(pairs, led_map, scene.camera, method=method, gravity=gravity)
-        t_solve = (time.perf_counter() - t0) / max(1, len(fixes))
-        # As locate_detailed says it: a frame without any detection failed for that reason.
-        fixes = [dataclasses.replace(f, reason="no LED detected in the image") if not f.ok and not fr[3].detections
-                 else f for f, fr in zip(fixes, frames)]
-        solved[solver] = (fixes, t_solve)
+        if idx:
+            pairs = [[(h[0], st.dets[j].center_px) for j, h in enumerate(st.hyps) if h]
+                     for st in (frames[k][3] for k in idx)]
+            grav = [(frames[k][2].pose.roll_deg, frames[k][2].pose.pitch_deg) for k in idx] if imu else None
+            fixes = solve_pose_batch(pairs, led_map, cam, method=method, gravity=grav)
+            P = np.array([f.position_m if f.ok else [np.nan] * 3 for f in fixes], float)
+            zmin = np.array([min(led_map[i][2] for i, _ in row) for row in pairs], float)
+            in_room, below = gate_batch(P, zmin, bounds)
+            for k, f, row, r_ok, b_ok in zip(idx, fixes, pairs, in_room, below):
+                if f.ok and not r_ok:
+                    f = Fix.failed("camera outside the room with its margin", f.method, f.leds_used)
+                elif f.ok and not b_ok:
+                    f = Fix.failed("camera not below the lights", f.method, f.leds_used)
+                st = frames[k][3]
+                used = [(j, h[0], led_map[h[0]]) for j, h in enumerate(st.hyps) if h]
+                out[k] = (st.explain(f), used)
+        t_fast = (time.perf_counter() - t0) / max(1, len(idx))
+        for k, (_i, _p, spec, st, _v, near) in enumerate(frames):
+            if out[k] is not None:
+                out[k] = (*out[k], t_fast)
+                continue
+            t1 = time.perf_counter()
+            g = (spec.pose.roll_deg, spec.pose.pitch_deg) if imu else None
+            f, used = solve_stage(st, scene, cam, method, g, near)
+            out[k] = (st.explain(f), used, time.perf_counter() - t1)
+        solved[solver] = out
     rows = []
-    for k, (i, p, spec, res, true_ids, ids_ok) in enumerate(frames):
+    for k, (i, p, spec, st, vis, near) in enumerate(frames):
         truth = spec.pose
-        base_t = res.t_detect_s + res.t_classify_s
+        base_t = st.t_detect_s + st.t_identify_s
         g = spec.grid_point or (None, None, None, None)
         for solver in run.solvers:
-            fix, t_solve = solved[solver][0][k], solved[solver][1]
+            fix, used, t_solve = solved[solver][k]
             row = {"scenario": run.name, "frame": i, "pose_index": p, "grid_ix": g[0], "grid_iy": g[1],
                    "grid_iz": g[2], "repeat": g[3], "true_x_m": truth.position_m[0], "true_y_m": truth.position_m[1],
                    "true_z_m": truth.position_m[2], "true_yaw_deg": truth.yaw_deg % 360.0,
                    "true_roll_deg": truth.roll_deg, "true_pitch_deg": truth.pitch_deg, "solver": solver,
-                   "status": fix.status, "reason": fix.reason, "n_detected": len(res.detections),
-                   "true_ids": " ".join(map(str, true_ids)),
+                   "status": fix.status, "reason": fix.reason, "n_detected": len(st.dets),
+                   "n_in_view": len(vis), "n_used": len(fix.leds_used) if fix.status != "failed" else 0,
+                   "n_dropped": len(fix.dropped),
+                   "true_ids": " ".join(map(str, sorted(led["id"] for led in vis))),
                    "ids_used": " ".join(map(str, fix.leds_used)),
-                   "t_detect_s": res.t_detect_s, "t_classify_s": res.t_classify_s, "t_solve_s": t_solve,
+                   "t_detect_s": st.t_detect_s, "t_classify_s": st.t_identify_s, "t_solve_s": t_solve,
                    "t_fix_s": base_t + t_solve}
-            # An ID is right when the classifier's label matches the LED detected there.
-            row["ids_correct"] = ids_ok
-            if fix.ok:
+            # An ID is right when the label of the luminaire imaged nearest the detection matches it.
+            row["ids_correct"] = int(_ids_correct(st, used, vis))
+            if fix.position_m is not None:
                 e = np.asarray(fix.position_m) - truth.position_m
                 row.update({"x_m": fix.position_m[0], "y_m": fix.position_m[1], "z_m": fix.position_m[2],
                             "yaw_deg": fix.yaw_deg, "error_3d_m": float(np.linalg.norm(e)),
@@ -262,14 +305,13 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     return {"shard": shard, "files": {}, "rows": rows, "variant": backend.active_variant()}
 
 
-def _ids_correct(res, labels) -> bool:
-    vis = [led for led in labels["leds"] if led["visible"] and led["pixel"] is not None]
-    if not res.identified:
+def _ids_correct(st, used, vis) -> bool:
+    if not used:
         return False
-    for ident in res.identified:
-        u, v = ident.center_px
+    for k, led_id, _ in used:
+        u, v = st.dets[k].center_px
         near = min(vis, key=lambda led: (led["pixel"][0] - u) ** 2 + (led["pixel"][1] - v) ** 2, default=None)
-        if near is None or near["id"] != ident.led_id:
+        if near is None or near["id"] != led_id:
             return False
     return True
 
@@ -365,7 +407,8 @@ def summarize(exp: Experiment, rows: list) -> dict:
                 if r["status"] != "ok":
                     fails[r["reason"]] = fails.get(r["reason"], 0) + 1
             st = {
-                "fixes": len(rs), "ok": len(ok), "failed": len(rs) - len(ok),
+                "fixes": len(rs), "ok": len(ok), "suspect": sum(1 for r in rs if r["status"] == "suspect"),
+                "failed": sum(1 for r in rs if r["status"] == "failed"),
                 "failure_reasons": dict(sorted(fails.items(), key=lambda kv: -kv[1])),
                 "error_3d_m": _stats(r["error_3d_m"] for r in ok),
                 "error_2d_m": _stats(r["error_2d_m"] for r in ok),
@@ -383,8 +426,25 @@ def summarize(exp: Experiment, rows: list) -> dict:
                                            "error_2d_m": _stats(r["error_2d_m"] for r in ok
                                                                 if round(r["true_z_m"], 6) == h)}
                                 for h in heights}
+            st["per_leds_in_view"] = _per_count(rs, "n_in_view")
+            st["per_leds_detected"] = _per_count(rs, "n_detected")
             sc["solvers"][solver] = st
         out["scenarios"][run.name] = sc
+    return out
+
+
+def _per_count(rs: list, key: str) -> dict:
+    """3-D error percentiles (m) of the ok fixes, and the status counts, per value of ``key`` (a count of LEDs)."""
+    out = {}
+    for n in sorted({r.get(key) for r in rs if r.get(key) is not None}):
+        group = [r for r in rs if r.get(key) == n]
+        e = np.asarray([r["error_3d_m"] for r in group if r["status"] == "ok"], float)
+        pct = {f"p{q}": (float(np.percentile(e, q)) if e.size else None) for q in (50, 90, 95)}
+        out[str(n)] = {"frames": len(group), "ok": int(e.size),
+                       "suspect": sum(1 for r in group if r["status"] == "suspect"),
+                       "failed": sum(1 for r in group if r["status"] == "failed"),
+                       "error_3d_m": dict(pct, max=float(e.max()) if e.size else None),
+                       "wrong_ok_over_10cm": int(np.count_nonzero(e > 0.10))}
     return out
 
 
@@ -469,7 +529,18 @@ def summary_markdown(exp: Experiment, s: dict) -> str:
               f"{_cm(p['max_error_3d_m'])} | - | - | - | - | - | 90 % | {p['time_per_fix_s'] * 1e3:.2f} | - |", ""]
     for name, sc in s["scenarios"].items():
         for solver, st in sc["solvers"].items():
-            if not st["per_height"]:
+            lines += [f"## {name} / {solver}: statuses and 3-D error against the LEDs in view", "",
+                      f"ok {st['ok']}, suspect {st.get('suspect', 0)}, failed {st['failed']} of {st['fixes']}.", "",
+                      "| LEDs in view | frames | ok | suspect | failed | 3-D p50 (cm) | p90 | p95 | max | ok > 10 cm |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for n, g in st.get("per_leds_in_view", {}).items():
+                e = g["error_3d_m"]
+                lines.append(f"| {n} | {g['frames']} | {g['ok']} | {g['suspect']} | {g['failed']} | {_cm(e['p50'])} | "
+                             f"{_cm(e['p90'])} | {_cm(e['p95'])} | {_cm(e['max'])} | {g['wrong_ok_over_10cm']} |")
+            lines.append("")
+    for name, sc in s["scenarios"].items():
+        for solver, st in sc["solvers"].items():
+            if not st["per_height"] or len(st["per_height"]) > 20:
                 continue
             lines += [f"## {name} / {solver}: per camera height", "",
                       "| height (m) | 3-D mean | 3-D median | 3-D p90 | 3-D max | 2-D mean | 2-D median | 2-D p90 | 2-D max |",

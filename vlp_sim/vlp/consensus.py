@@ -12,8 +12,9 @@
    the exact two-LED solver (with gravity when known); the pose projects every
    candidate luminaire of every detection, and a detection is an inlier of the
    hypothesis when one of its candidates lands within the association
-   tolerance. The hypotheses with the most inliers (then the smallest summed
-   error) win.
+   tolerance. The hypotheses with the largest inlier score (1 per inlier under
+   its first ID, :data:`SECOND_CHOICE_WEIGHT` under another; then the smallest
+   summed error) win.
 3. **Placements.** Where IDs repeat on a tiling, a patch of IDs fits at every
    copy of the tile: the neighbours make the IDs consistent with each other
    but cannot say which copy was seen. The winning hypotheses are grouped by
@@ -51,6 +52,9 @@ ASSOC_TOL_F_GRAVITY = 0.03
 
 #: Pair hypotheses are drawn from the this-many most confident detections.
 PAIR_LEDS = 6
+
+#: Weight of an inlier under a detection's second (or later) candidate ID.
+SECOND_CHOICE_WEIGHT = 0.5
 
 #: Two winning hypotheses whose camera positions differ by more than this (m)
 #: are different placements.
@@ -93,6 +97,10 @@ def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=No
     n = len(px)
     cands = [[(lid, np.asarray(p, float)) for lid in h for p in np.asarray(positions.get(lid, ()), float).reshape(-1, 3)]
              for h in hyps]
+    # An inlier counts 1 under the detection's first ID, SECOND_CHOICE_WEIGHT under another: on a
+    # grid whose neighbouring luminaires carry neighbouring drives, the second choices of every LED
+    # can describe the whole patch shifted by one luminaire, as consistent geometrically as the truth.
+    weight = [{lid: (1.0 if r == 0 else SECOND_CHOICE_WEIGHT) for r, lid in enumerate(h)} for h in hyps]
     usable = [k for k in range(n) if cands[k]]
     if len(usable) < 2:
         ids = [hyps[k][0] for k in usable]
@@ -103,7 +111,7 @@ def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=No
         assign = [(k, *cands[k][0]) for k in usable]
         placements = [(None, assign)]
     else:
-        placements = _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences)
+        placements = _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences, weight)
         if not placements and single:
             # No pair solves level (a strongly tilted camera): with one candidate each, the
             # refinement's residual gate is the only consistency test left.
@@ -145,7 +153,7 @@ def _xy(C):
     return f"({C[0]:.1f}, {C[1]:.1f})"
 
 
-def _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences):
+def _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences, weight):
     """Placements: [(camera position, [(k, id, position), ...])], best first."""
     order = sorted(usable, key=lambda k: -(confidences[k] if confidences is not None else 0.0))[:PAIR_LEDS]
     tol = (ASSOC_TOL_F_GRAVITY if gravity is not None else ASSOC_TOL_F) * float(camera.fx)
@@ -184,7 +192,8 @@ def _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences):
             if len(assign) < 2:
                 continue
             cost = float(sum(min(err[best[k]], tol) for k, _, _ in assign))
-            scored.append((len(assign), cost, np.asarray(f.position_m), assign))
+            score = round(sum(weight[k][lid] for k, lid, _ in assign), 6)
+            scored.append((score, cost, np.asarray(f.position_m), assign))
     if not scored:
         return []
     top = max(s[0] for s in scored)
