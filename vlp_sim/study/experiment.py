@@ -37,7 +37,7 @@ from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, r
 from ..sim.scene import check_scene_parts
 from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
-from ..vlp.gates import gate_batch
+from ..vlp.gates import gate_batch, gate_fix
 from ..vlp.locate import FREQUENCY, identify_stage, load_model, room_bounds, solve_stage
 from ..vlp.solver import Fix, solve_pose
 from ..vlp.solver_batch import solve_pose_batch
@@ -258,10 +258,9 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
             zmin = np.array([min(led_map[i][2] for i, _ in row) for row in pairs], float)
             in_room, below = gate_batch(P, zmin, bounds)
             for k, f, row, r_ok, b_ok in zip(idx, fixes, pairs, in_room, below):
-                if f.ok and not r_ok:
-                    f = Fix.failed("camera outside the room with its margin", f.method, f.leds_used)
-                elif f.ok and not b_ok:
-                    f = Fix.failed("camera not below the lights", f.method, f.leds_used)
+                if f.ok and not (r_ok and b_ok):
+                    # The scalar gate gives the same verdict with its reason.
+                    f, _ = gate_fix(f, [0.0, 0.0], [1.0, 1.0], [led_map[i][2] for i, _ in row], bounds, 4)
                 st = frames[k][3]
                 used = [(j, h[0], led_map[h[0]]) for j, h in enumerate(st.hyps) if h]
                 out[k] = (st.explain(f), used)

@@ -54,6 +54,8 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
         if not ok:
             continue
         heights = sorted({round(r["true_z_m"], 6) for r in ok})
+        if len(heights) > 12:
+            continue  # random heights: no per-height views (fig_leds_in_view instead)
         # Fig. 9: 3-D view (top row) and horizontal view (bottom row) per height.
         fig = plt.figure(figsize=(4.0 * len(heights), 8.0))
         for k, h in enumerate(heights):
@@ -135,7 +137,39 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
     p = out / "fig12_error_histogram.png"
     _save(fig, p)
     written.append(p)
+    if any(r.get("n_in_view") not in (None, "") for r in rows) and len({r.get("n_in_view") for r in rows}) > 2:
+        written.append(leds_in_view_figure(rows, scen, solvers, out / "fig_leds_in_view.png"))
     return written
+
+
+def leds_in_view_figure(rows: list, scenarios: list, solvers: list, path: Path) -> Path:
+    """3-D error percentiles (50/90/95 %) of the ok fixes, and the share not ok, against the LEDs in view."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for sc in scenarios:
+        for solver in solvers:
+            rs = [r for r in rows if r["scenario"] == sc and r["solver"] == solver]
+            ns = sorted({int(r["n_in_view"]) for r in rs})
+            for q, ls in ((50, "-"), (90, "--"), (95, ":")):
+                xs, ys = [], []
+                for n in ns:
+                    e = [100 * r["error_3d_m"] for r in rs if int(r["n_in_view"]) == n and r["status"] == "ok"]
+                    if e:
+                        xs.append(n)
+                        ys.append(np.percentile(e, q))
+                axes[0].plot(xs, ys, ls, marker="o", ms=3, label=f"{solver} p{q}")
+            frac = [np.mean([r["status"] != "ok" for r in rs if int(r["n_in_view"]) == n]) for n in ns]
+            axes[1].plot(ns, [100 * f for f in frac], marker="o", ms=3, label=f"{solver}")
+    axes[0].set_yscale("log")
+    axes[0].set_xlabel("LEDs in view (labels)")
+    axes[0].set_ylabel("3-D error of ok fixes (cm)")
+    axes[0].legend(fontsize=7)
+    axes[1].set_xlabel("LEDs in view (labels)")
+    axes[1].set_ylabel("fixes suspect or failed (%)")
+    axes[1].legend(fontsize=7)
+    fig.suptitle("Error percentiles against the number of LEDs in view")
+    _save(fig, path)
+    return path
 
 
 def sweep_figures(exp, rows: list, out: Path) -> list:
