@@ -207,7 +207,7 @@ DESCRIPTIONS = {
     # -- experiment configs ---------------------------------------------------------------
     ("load_experiment", "solvers"): ("solvers each frame is located with: paper, exact, exact+imu, pnp, auto "
                                      "(array of strings)", None),
-    ("_experiment_model", "model"): ("LED-ID model (default: the shipped model named after the scene's codebook)",
+    ("_experiment_model", "model"): ("LED-ID model: a file, a shipped name or \"frequency\" (the stripe-frequency decoder; default: the shipped model named after the scene's codebook)",
                                    None),
     ("load_experiment", "budget"): ("compute the geometric error budget of perturbed scenarios", None),
     ("load_experiment", "description"): ("free text", None),
