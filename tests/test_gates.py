@@ -218,3 +218,27 @@ def test_locate_json_carries_checks_and_dropped(paper_scene, rig_frame, tmp_path
     assert main(["locate", str(p), "--scene", str(PAPER_SCENE)]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["status"] == "ok" and res["leds_dropped"] == [] and "failed_gates" in res["checks"]
+
+
+@pytest.mark.slow
+def test_hall_cli_suspect_without_prior_ok_with_it(tmp_path, capsys):
+    """Rendered hall frame (1024 x 768, the hall experiment's camera): exit 3 and the placements
+    without --near, exit 0 and the right position with it."""
+    text = (ROOT / "scenes" / "hall_20x20.toml").read_text()
+    text = (text.replace("width = 2048", "width = 1024").replace("height = 1536", "height = 768")
+                .replace("focal_length_m = 4.8e-3", "focal_length_m = 2.4e-3"))
+    scene_file = tmp_path / "hall.toml"
+    scene_file.write_text(text)
+    scene = v.load_scene(scene_file)
+    fr = v.FrameRenderer(scene)
+    pose = v.Pose.from_degrees(2.5, -1.5, 1.0, 60.0)
+    frame = fr.frame(fr.bases(pose, seed=1), seed=1)
+    png = frame.save(tmp_path)["png"]
+    rc = main(["locate", str(png), "--scene", str(scene_file), "--model", "frequency"])
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    assert rc == 3 and res["status"] == "suspect" and "placements" in res["reason"] and res["ambiguous"]
+    rc = main(["locate", str(png), "--scene", str(scene_file), "--model", "frequency", "--near=1.5,-0.5"])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0 and res["status"] == "ok", res["reason"]
+    assert np.linalg.norm(np.array(res["position_m"]) - pose.position_m) < 0.05
