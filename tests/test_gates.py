@@ -242,3 +242,21 @@ def test_hall_cli_suspect_without_prior_ok_with_it(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert rc == 0 and res["status"] == "ok", res["reason"]
     assert np.linalg.norm(np.array(res["position_m"]) - pose.position_m) < 0.05
+
+
+def test_detection_cap_is_a_note(paper_scene, rig_frame, monkeypatch):
+    """When the detector's work cap skipped something, locate says so in its notes."""
+    import vlp_sim.vlp.locate as loc
+
+    real = loc.detect_leds
+
+    def capped(image, rolling_axis="rows", stats=None):
+        out = real(image, rolling_axis=rolling_axis, stats=stats)
+        stats.update(capped=True, windows_skipped=3, blobs=10, blobs_kept=8, steps_refused=1)
+        return out
+
+    monkeypatch.setattr(loc, "detect_leds", capped)
+    res = v.locate_detailed(rig_frame[1].codes, paper_scene)
+    assert any("work cap reached: 3 window(s), 2 candidate region(s)" in n for n in res.notes), res.notes
+    monkeypatch.setattr(loc, "detect_leds", real)
+    assert not any("work cap" in n for n in v.locate_detailed(rig_frame[1].codes, paper_scene).notes)
