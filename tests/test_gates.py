@@ -138,23 +138,25 @@ def _positions(scene):
     return {k: np.array(v) for k, v in out.items()}
 
 
+@pytest.mark.parametrize("n", [4, 5])
 @pytest.mark.parametrize("gravity", [True, False])
-def test_one_wrong_id_among_five_is_dropped(office, gravity):
+def test_one_wrong_id_among_four_or_five_is_dropped(office, gravity, n):
     rng = np.random.default_rng(4)
     pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0, 2.0, -3.0)
-    seen = _project(office, pose, office.leds, 0.2, rng)[:5]
-    assert len(seen) == 5
+    seen = _project(office, pose, office.leds, 0.2, rng)[:n]
+    assert len(seen) == n
     px = [p for _, p in seen]
     ids = [[led.id] for led, _ in seen]
     others = sorted({led.id for led in office.leds} - {i[0] for i in ids})
     ids[2] = [others[0]]                          # LED 2 gets an ID of a luminaire elsewhere
     g = (2.0, -3.0) if gravity else None
-    fix, used = consensus_fix(px, [0.6] * 5, ids, _positions(office), office.camera, "auto", g,
+    fix, used = consensus_fix(px, [0.6] * n, ids, _positions(office), office.camera, "auto", g,
                               room_bounds(office))
     assert fix.status == "ok", fix.reason
-    assert others[0] not in fix.leds_used and len(fix.leds_used) == 4
+    assert others[0] not in fix.leds_used and len(fix.leds_used) == n - 1
     assert [d["led_id"] for d in fix.dropped] == [others[0]]
-    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.01
+    # Measured: 0.1-0.5 cm from four right LEDs, 1.4 cm from three (0.2 px centre noise).
+    assert np.linalg.norm(fix.position_m - pose.position_m) < (0.01 if n == 5 else 0.03)
 
 
 def test_second_choice_id_is_used(office):
