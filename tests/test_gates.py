@@ -155,7 +155,7 @@ def test_one_wrong_id_among_four_or_five_is_dropped(office, gravity, n):
     assert fix.status == "ok", fix.reason
     assert others[0] not in fix.leds_used and len(fix.leds_used) == n - 1
     assert [d["led_id"] for d in fix.dropped] == [others[0]]
-    # Measured: 0.1-0.5 cm from four right LEDs, 1.4 cm from three (0.2 px centre noise).
+    # Measured: 0.19 cm from four right LEDs, 1.45 cm from three (PnP, 0.2 px centre noise).
     assert np.linalg.norm(fix.position_m - pose.position_m) < (0.01 if n == 5 else 0.03)
 
 

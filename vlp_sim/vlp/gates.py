@@ -14,7 +14,7 @@ whether it is consistent with everything the image and the scene say:
   uncertainty allows: with per-LED centre standard deviations ``sigma_i``
   (:func:`centre_sigma_px`), ``chi2 = sum_i (r_i / sigma_i)^2`` over the LEDs
   used follows a chi-square law with ``2 N - p`` degrees of freedom (``p`` =
-  4 pose parameters for the exact solver or a known gravity, 6 for PnP) when
+  4 pose parameters for the exact solver, level or with a known gravity, 6 for PnP) when
   every ID is right; a fix whose ``chi2`` exceeds the
   :data:`RESIDUAL_QUANTILE` quantile is not "ok".
 
@@ -91,10 +91,10 @@ def image_sigma_px(centre_sigma, focal_px: float, depth_m) -> np.ndarray:
 
 
 def pose_parameters(method: str, gravity) -> int:
-    """Number of pose parameters a solver fits: 4 (x, y, z, yaw) with a known tilt or the exact/paper level model, else 6."""
-    if method == "pnp" and gravity is None:
-        return 6
-    return 4
+    """Number of pose parameters a solver fits: 6 for PnP (it estimates the tilt even when
+    gravity is given, using gravity only to choose between its minima), 4 (x, y, z, yaw)
+    for the exact and paper solvers (level, or tilted by the given gravity)."""
+    return 6 if method == "pnp" else 4
 
 
 def residual_check(per_led_px, sigmas_px, n_params: int) -> dict:
