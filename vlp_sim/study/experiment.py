@@ -533,9 +533,12 @@ def summary_markdown(exp: Experiment, s: dict) -> str:
                       "| LEDs in view | frames | ok | suspect | failed | 3-D p50 (cm) | p90 | p95 | max | ok > 10 cm |",
                       "|---|---|---|---|---|---|---|---|---|---|"]
             for n, g in st.get("per_leds_in_view", {}).items():
-                e = g["error_3d_m"]
-                lines.append(f"| {n} | {g['frames']} | {g['ok']} | {g['suspect']} | {g['failed']} | {_cm(e['p50'])} | "
-                             f"{_cm(e['p90'])} | {_cm(e['p95'])} | {_cm(e['max'])} | {g['wrong_ok_over_10cm']} |")
+                lines.append(_count_row(n, g))
+            lines += ["", f"Against the LEDs detected ({name} / {solver}):", "",
+                      "| LEDs detected | frames | ok | suspect | failed | 3-D p50 (cm) | p90 | p95 | max | ok > 10 cm |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for n, g in st.get("per_leds_detected", {}).items():
+                lines.append(_count_row(n, g))
             lines.append("")
     for name, sc in s["scenarios"].items():
         for solver, st in sc["solvers"].items():
@@ -571,6 +574,12 @@ def summary_markdown(exp: Experiment, s: dict) -> str:
                 lines.append(f"| {term} | {spread} | {_cm(e['mean'])} | {_cm(e['p90'])} | {_cm(e['max'])} |")
             lines += ["", f"Dominant term: **{b['dominant_term']}**.", ""]
     return "\n".join(lines) + "\n"
+
+
+def _count_row(n, g) -> str:
+    e = g["error_3d_m"]
+    return (f"| {n} | {g['frames']} | {g['ok']} | {g['suspect']} | {g['failed']} | {_cm(e['p50'])} | "
+            f"{_cm(e['p90'])} | {_cm(e['p95'])} | {_cm(e['max'])} | {g['wrong_ok_over_10cm']} |")
 
 
 def _f(v, nd, scale=1.0):

@@ -143,31 +143,33 @@ def experiment_figures(exp, rows: list, out: Path) -> list:
 
 
 def leds_in_view_figure(rows: list, scenarios: list, solvers: list, path: Path) -> Path:
-    """3-D error percentiles (50/90/95 %) of the ok fixes, and the share not ok, against the LEDs in view."""
+    """3-D error percentiles (50/90/95 %) of the ok fixes, and the share not ok, against the LEDs
+    in view (labels: every luminaire imaged) and the LEDs detected (what locate had)."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for sc in scenarios:
-        for solver in solvers:
-            rs = [r for r in rows if r["scenario"] == sc and r["solver"] == solver]
-            ns = sorted({int(r["n_in_view"]) for r in rs})
-            for q, ls in ((50, "-"), (90, "--"), (95, ":")):
-                xs, ys = [], []
-                for n in ns:
-                    e = [100 * r["error_3d_m"] for r in rs if int(r["n_in_view"]) == n and r["status"] == "ok"]
-                    if e:
-                        xs.append(n)
-                        ys.append(np.percentile(e, q))
-                axes[0].plot(xs, ys, ls, marker="o", ms=3, label=f"{solver} p{q}")
-            frac = [np.mean([r["status"] != "ok" for r in rs if int(r["n_in_view"]) == n]) for n in ns]
-            axes[1].plot(ns, [100 * f for f in frac], marker="o", ms=3, label=f"{solver}")
-    axes[0].set_yscale("log")
-    axes[0].set_xlabel("LEDs in view (labels)")
-    axes[0].set_ylabel("3-D error of ok fixes (cm)")
-    axes[0].legend(fontsize=7)
-    axes[1].set_xlabel("LEDs in view (labels)")
-    axes[1].set_ylabel("fixes suspect or failed (%)")
-    axes[1].legend(fontsize=7)
-    fig.suptitle("Error percentiles against the number of LEDs in view")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for row, (key, what) in enumerate((("n_in_view", "LEDs in view (labels)"), ("n_detected", "LEDs detected"))):
+        for sc in scenarios:
+            for solver in solvers:
+                rs = [r for r in rows if r["scenario"] == sc and r["solver"] == solver]
+                ns = sorted({int(r[key]) for r in rs})
+                for q, ls in ((50, "-"), (90, "--"), (95, ":")):
+                    xs, ys = [], []
+                    for n in ns:
+                        e = [100 * r["error_3d_m"] for r in rs if int(r[key]) == n and r["status"] == "ok"]
+                        if e:
+                            xs.append(n)
+                            ys.append(np.percentile(e, q))
+                    axes[row, 0].plot(xs, ys, ls, marker="o", ms=3, label=f"{solver} p{q}")
+                frac = [np.mean([r["status"] != "ok" for r in rs if int(r[key]) == n]) for n in ns]
+                axes[row, 1].plot(ns, [100 * f for f in frac], marker="o", ms=3, label=f"{solver}")
+        axes[row, 0].set_yscale("log")
+        axes[row, 0].set_xlabel(what)
+        axes[row, 0].set_ylabel("3-D error of ok fixes (cm)")
+        axes[row, 0].legend(fontsize=7)
+        axes[row, 1].set_xlabel(what)
+        axes[row, 1].set_ylabel("fixes suspect or failed (%)")
+        axes[row, 1].legend(fontsize=7)
+    fig.suptitle("Error percentiles against the number of LEDs")
     _save(fig, path)
     return path
 
