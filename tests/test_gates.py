@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -107,6 +108,13 @@ def test_gate_residual_bound_and_redundancy():
     # Two LEDs, exact: the pair has no redundancy either, but that is the two-LED method; it passes.
     f, _ = gate_fix(_fix([0, 0, 1], ids=(1, 2)), [0.0] * 2, [1.0] * 2, [2.0] * 2, b, 4)
     assert f.status == "ok"
+    alt = lambda d: ({"position_m": [d, 0.0, 1.0], "yaw_deg": 10.0, "roll_deg": 0.0, "pitch_deg": 0.0,
+                      "residual_px": 0.2},)
+    amb = replace(_fix([0, 0, 1], ids=(1, 2, 3, 4)), ambiguous=True, alternatives=alt(2.4))
+    f, _ = gate_fix(amb, [0.1] * 4, [1.0] * 4, [2.0] * 4, b, 6)
+    assert f.status == "suspect" and "2.40 m away" in f.reason
+    f, _ = gate_fix(replace(amb, alternatives=alt(0.05)), [0.1] * 4, [1.0] * 4, [2.0] * 4, b, 6)
+    assert f.status == "ok"
 
 
 def test_gate_batch_matches_gate_fix():
@@ -152,6 +160,12 @@ def test_one_wrong_id_among_four_or_five_is_dropped(office, gravity, n):
     g = (2.0, -3.0) if gravity else None
     fix, used = consensus_fix(px, [0.6] * n, ids, _positions(office), office.camera, "auto", g,
                               room_bounds(office))
+    if n == 4 and not gravity:
+        # Three LEDs left and no gravity: PnP's other minimum lies far away, so not ok; the wrong ID
+        # is still dropped.
+        assert fix.status == "suspect" and "ambiguous" in fix.reason, fix.reason
+        assert [d["led_id"] for d in fix.dropped] == [others[0]]
+        return
     assert fix.status == "ok", fix.reason
     assert others[0] not in fix.leds_used and len(fix.leds_used) == n - 1
     assert [d["led_id"] for d in fix.dropped] == [others[0]]

@@ -19,7 +19,8 @@ whether it is consistent with everything the image and the scene say:
   :data:`RESIDUAL_QUANTILE` quantile is not "ok".
 
 Statuses: ``"ok"`` (every gate passed), ``"suspect"`` (a pose exists but one
-gate could not be passed or could not be tested: residual over its bound, four
+gate could not be passed or could not be tested: residual over its bound, an
+ambiguous pose whose alternative lies over :data:`AMBIGUITY_SUSPECT_M` away, four
 or more LEDs whose residual has no redundancy; from
 :mod:`vlp_sim.vlp.consensus`: only two of three LEDs agreeing, several
 placements of repeated IDs),
@@ -61,6 +62,10 @@ BORDER_SIGMA_FACTOR = 4.0
 #: A fix whose chi-square exceeds this quantile of its distribution is not "ok":
 #: one fix in a thousand with right IDs is marked suspect.
 RESIDUAL_QUANTILE = 0.999
+
+#: An ambiguous fix (another admissible pose explains the image about as well,
+#: :func:`vlp_sim.solve_pose`) is suspect when that pose lies farther than this (m).
+AMBIGUITY_SUSPECT_M = 0.10
 
 #: The camera must lie at least this far (m) below the lowest LED it used.
 BELOW_LIGHTS_M = 0.05
@@ -231,6 +236,15 @@ def gate_fix(fix, per_led_px, sigmas_px, led_z_m, bounds, n_params: int, n_leds_
                        reason=f"{len(per_led_px)} LEDs and {n_params} pose parameters leave the residual no "
                               "redundancy: a wrong ID would not show (give gravity from an IMU, or get a fourth "
                               "LED in view)"), info
+    if fix.ambiguous:
+        far = [a for a in fix.alternatives if a.get("position_m") is not None and
+               float(np.linalg.norm(np.asarray(a["position_m"], float) - C)) > AMBIGUITY_SUSPECT_M]
+        if far:
+            info["failed_gates"].append("ambiguous")
+            d = max(float(np.linalg.norm(np.asarray(a["position_m"], float) - C)) for a in far)
+            return replace(fix, status="suspect",
+                           reason=f"ambiguous: {len(far)} other pose(s) up to {d:.2f} m away explain the image "
+                                  "about as well (see alternatives)"), info
     return fix, info
 
 
