@@ -131,7 +131,12 @@ def test_locate_real_photo(truth, name, capsys):
                        for d in out["leds"])
     assert out["id_method"] == "frequency" and set(out) == LOCATE_KEYS
     _pending(name)
-    assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
+    if len(info["leds"]) == 3 and out["status"] == "suspect":
+        # Three LEDs under PnP without gravity: both P3P minima fit exactly (residuals ~1e-9 px)
+        # and lie far apart, so the solver's choice is a rule, not evidence: suspect (the gates).
+        assert rc == 3 and out["reason"].startswith("ambiguous") and out["alternatives"], (name, out["reason"])
+    else:
+        assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
     assert out["method"] == "pnp" and out["roll_deg"] is not None and out["pitch_deg"] is not None
     # Issue 8 asks <= 5 px. 18-16-34-97 misses it: its four LEDs leave 6.4 px RMS with the
     # issue-8 detector's centres and 5.7 px with truth.json's, i.e. ~3 mm at 2.4 m between the
@@ -281,7 +286,8 @@ def test_report_on_two_photos(truth, tmp_path, capsys, monkeypatch):
     s = json.loads((out / "summary.json").read_text())
     t = s["totals"]
     assert t["photos"] == 2 and t["leds_present"] == 7 and t["leds_found"] == 7 and t["ids_right"] == 7
-    assert t["ids_wrong"] == 0 and t["unmodulated_identified"] == 0 and t["fixes_with_3_leds"] == 2
+    # 01-25-07-75 has three LEDs: its P3P fix has an exact alternative 10 m away, so it is suspect.
+    assert t["ids_wrong"] == 0 and t["unmodulated_identified"] == 0 and t["fixes_with_3_leds"] == 1
     for name in ("summary.md", "photos.csv", "leds.csv"):
         assert (out / name).stat().st_size > 0
     for p in s["photos"]:
