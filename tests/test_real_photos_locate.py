@@ -27,7 +27,7 @@ LUX = REAL / "luxapose"
 #: The keys of `vlp-sim locate`'s JSON, the same for a render (tests/test_decoder.py) and a photo.
 LOCATE_KEYS = {"status", "position_m", "yaw_deg", "roll_deg", "pitch_deg", "residual_px", "leds_used", "method",
                "reason", "ambiguous", "alternatives", "leds_detected", "leds_identified", "id_method", "leds",
-               "time_s", "time_stages_s", "notes"}
+               "time_s", "time_stages_s", "notes", "leds_dropped", "checks"}
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,12 @@ def test_locate_real_photo(truth, name, capsys):
         assert not any(d["led_id"] is not None and np.hypot(d["center_px"][0] - u, d["center_px"][1] - w) < 60
                        for d in out["leds"])
     assert out["id_method"] == "frequency" and set(out) == LOCATE_KEYS
-    assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
+    if len(info["leds"]) == 3 and out["status"] == "suspect":
+        # Three LEDs under PnP without gravity: both P3P minima fit exactly (residuals ~1e-9 px)
+        # and lie far apart, so the solver's choice is a rule, not evidence: suspect (the gates).
+        assert rc == 3 and out["reason"].startswith("ambiguous") and out["alternatives"], (name, out["reason"])
+    else:
+        assert rc == 0 and out["status"] == "ok", (name, out["reason"], err)
     assert out["method"] == "pnp" and out["roll_deg"] is not None and out["pitch_deg"] is not None
     # Issue 8 asks <= 5 px. 18-16-34-97 misses it: its four LEDs leave 6.15 px RMS with the
     # detector's centres and 5.75 px with truth.json's (plain cv2 SQPnP), i.e. ~3 mm at 2.4 m between the
@@ -267,7 +272,8 @@ def test_report_on_two_photos(truth, tmp_path, capsys, monkeypatch):
     s = json.loads((out / "summary.json").read_text())
     t = s["totals"]
     assert t["photos"] == 2 and t["leds_present"] == 7 and t["leds_found"] == 7 and t["ids_right"] == 7
-    assert t["ids_wrong"] == 0 and t["unmodulated_identified"] == 0 and t["fixes_with_3_leds"] == 2
+    # 01-25-07-75 has three LEDs: its P3P fix has an exact alternative 10 m away, so it is suspect.
+    assert t["ids_wrong"] == 0 and t["unmodulated_identified"] == 0 and t["fixes_with_3_leds"] == 1
     for name in ("summary.md", "photos.csv", "leds.csv"):
         assert (out / name).stat().st_size > 0
     for p in s["photos"]:
