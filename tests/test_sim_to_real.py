@@ -75,5 +75,10 @@ def test_locate_with_the_shipped_model_identifies_every_led(truth, capsys, scene
     # Any other detection (the unmodulated lamp of two chandelier photos) is not used as a beacon.
     assert not [led for led in others if led.get("used")], others
     if scene == "luxapose_test_rig":
-        # Three or four identified bulbs of the rig: a fix that uses every one of them.
-        assert rc == 0 and out["status"] == "ok" and sorted(out["leds_used"]) == sorted(want.values())
+        # Three or four identified bulbs of the rig: a fix that uses every one of them. With
+        # three, P3P's two exact minima lie far apart: the gates call that suspect (exit 3).
+        if len(want) == 3 and out["status"] == "suspect":
+            assert rc == 3 and out["reason"].startswith("ambiguous") and out["alternatives"], out["reason"]
+        else:
+            assert rc == 0 and out["status"] == "ok", out["reason"]
+        assert sorted(out["leds_used"]) == sorted(want.values())
