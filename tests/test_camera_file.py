@@ -24,7 +24,11 @@ def test_lumia_file_gives_the_stored_portrait_camera():
     assert (c.fx, c.fy) == (5620.0, 5620.0)
     assert (c.cx, c.cy) == ((4352 - 1) / 2, (7712 - 1) / 2)
     assert c.row_time_s == pytest.approx(1 / 47540, rel=1e-12)
-    assert c.exposure_s == pytest.approx(1 / 16667, rel=1e-3)
+    # The effective exposure measured on the photos' stripes (scripts/fit_luxapose_profiles.py),
+    # shorter than the EXIF ExposureTime (1/16667 s).
+    assert 0.6 / 16667 < c.exposure_s <= 1 / 16667
+    # The measured lens and processing (the file's [optics] and [imaging]).
+    assert c.optics.psf_sigma_px > 0 and cf.imaging.output == "rgb" and cf.imaging.jpeg_quality == 95
 
 
 def test_iphone5_file():

@@ -338,8 +338,19 @@ def cmd_evaluate_id(args) -> int:
 def cmd_experiment(args) -> int:
     from .study.experiment import load_experiment, run_experiment, summary_markdown
     from .study.real_photos import is_real_photos_config, load_real_photos, run_real_photos
+    from .study.sim_vs_real import is_sim_vs_real_config, load_sim_vs_real, run_sim_vs_real
 
     path = named_file(args.config, "experiments", "CONFIG")
+    if is_sim_vs_real_config(path):
+        # Photos against their renders: one process, no cluster.
+        if args.scheduler:
+            raise VlpSimError("--scheduler: a sim_vs_real experiment runs in this process only")
+        summary = run_sim_vs_real(load_sim_vs_real(path), out_dir(args.out))
+        for name, qs in summary["scenes"].items():
+            met = sum(1 for d in qs.values() if d["pass"])
+            print(f"{summary['name']}: {name}: {met} of {len(qs)} quantities within "
+                  f"{100 * summary['tolerance']:g} % of the photos -> {args.out}/summary.md")
+        return 0
     if is_real_photos_config(path):
         # Real photos are read, not rendered: one process, no cluster.
         if args.scheduler:

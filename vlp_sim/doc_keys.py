@@ -228,6 +228,10 @@ DESCRIPTIONS = {
     ("load_camera_file", "assumed"): ("dotted keys whose values the sources did not give (array of strings)", None),
     ("load_camera_file", "sensor"): ("the native sensor, as read out", None),
     ("load_camera_file", "storage"): ("how the images are stored relative to the sensor", None),
+    ("load_camera_file", "optics"): ("the lens: the keys of a scene's [camera.optics] (a scene naming the file gets "
+                                     "them as its camera's optics)", None),
+    ("load_camera_file", "imaging"): ("the sensor's response and processing: the keys of a scene's [sensor] (a "
+                                      "scene naming the file takes them as defaults its [sensor] overrides)", None),
     ("load_camera_file", "rotation_deg"): ("the stored image is the native one turned clockwise by this: 0, 90, "
                                            "180 or 270", "deg"),
     ("_parse_sensor", "width"): ("native sensor width", "px"),

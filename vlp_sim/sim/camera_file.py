@@ -35,6 +35,19 @@ File format (units: px, m, s)::
     [storage]
     rotation_deg = 90           # stored image = native image turned clockwise by this
 
+    [optics]                    # optional: the lens (keys of a scene's [camera.optics])
+    psf_sigma_px = 1.0
+
+    [imaging]                   # optional: the sensor's response and the phone's
+    cfa = "RGGB"                # processing (keys of a scene's [sensor] table)
+    tone_curve = "srgb"
+    jpeg_quality = 93
+
+A scene naming the file gets its ``[optics]`` as the camera's optics and its
+``[imaging]`` as the defaults of the scene's ``[sensor]`` table (whose keys
+override them). Both describe the camera itself, so they live here: a
+profile measured on one camera's photos serves every scene it shoots.
+
 Only the direction of the readout lines is modelled, not which end of the image
 is read first: that changes the stripes' phase, never their period.
 """
@@ -47,6 +60,8 @@ import numpy as np
 
 from ..config import Section, load_toml
 from .camera import Camera
+from .optics import parse_optics
+from .sensor import SensorParams, load_sensor
 
 __all__ = ["CameraFile", "load_camera_file", "stored_camera", "ROTATIONS"]
 
@@ -75,6 +90,9 @@ class CameraFile:
         The file.
     assumed : tuple of str
         Keys the file marks as assumptions.
+    imaging : SensorParams or None
+        The ``[imaging]`` table (sensor response and processing), the base of a
+        scene's ``[sensor]`` table; None when the file has none.
     """
 
     name: str
@@ -84,6 +102,7 @@ class CameraFile:
     camera: Camera
     path: Path
     assumed: tuple = ()
+    imaging: SensorParams | None = None
 
 
 def stored_camera(native: Camera, rotation_deg: int) -> Camera:
@@ -181,6 +200,14 @@ def load_camera_file(path: str | Path, rotation_deg: int | None = None) -> Camer
     if not isinstance(assumed, list) or not all(isinstance(a, str) for a in assumed):
         raise root.error("assumed", "expected an array of dotted key names")
     native = _parse_sensor(root.section("sensor"))
+    # The lens's optics are rotationally symmetric (Gaussian PSF, bloom, glare,
+    # vignetting), so they hold for the stored image as for the native one.
+    os_ = root.section("optics", optional=True)
+    native = native.replace(optics=parse_optics(os_, width=native.width, height=native.height, focal_length_m=None))
+    os_.finish()
+    present = root.has("imaging")
+    ims = root.section("imaging", optional=True)
+    imaging = load_sensor(ims) if present else None
     st = root.section("storage", optional=True)
     rot = st.integer("rotation_deg", 0)
     if rot not in ROTATIONS:
@@ -190,4 +217,4 @@ def load_camera_file(path: str | Path, rotation_deg: int | None = None) -> Camer
     root.finish()
     if rotation_deg is not None:
         rot = int(rotation_deg)
-    return CameraFile(name, desc, native, rot, stored_camera(native, rot), path, tuple(assumed))
+    return CameraFile(name, desc, native, rot, stored_camera(native, rot), path, tuple(assumed), imaging)

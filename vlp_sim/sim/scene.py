@@ -947,7 +947,12 @@ def load_scene(path: str | Path) -> Scene:
             and pose.position_m[2] >= 0):
         raise ps.error("position_m", f"camera at {list(pose.position_m)} m is outside the room")
 
-    sensor = load_sensor(root.section("sensor", optional=True))
+    # A camera file's [imaging] table (its measured response and processing) is the
+    # base the scene's [sensor] keys override.
+    imaging = None
+    if cs.has("model"):
+        imaging = load_camera_file(cs.resource("model", "cameras")).imaging
+    sensor = load_sensor(root.section("sensor", optional=True), imaging)
     if sensor.reference_exposure_s is None:
         # The calibration holds at the scene camera's exposure unless the file says otherwise.
         sensor = replace(sensor, reference_exposure_s=camera.exposure_s)
