@@ -61,7 +61,7 @@ from scipy.optimize import least_squares
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vlp_sim.io import read_image  # noqa: E402
+from vlp_sim.io import photo_iso, read_image  # noqa: E402
 from vlp_sim.sim.isp import jpeg_round_trip, process, tone  # noqa: E402
 from vlp_sim.sim.luminaire import Luminaire, profile_value  # noqa: E402
 from vlp_sim.sim.optics import Optics, apply_psf  # noqa: E402
@@ -136,7 +136,7 @@ def jpeg_quality(path: Path) -> int | None:
 
 # -- noise ---------------------------------------------------------------------------------
 
-def dark_patch_std(grey: np.ndarray, size: int = 64, share: float = 0.5) -> float:
+def dark_patch_std(grey: np.ndarray, size: int = 64, share: float = 1.0) -> float:
     """Median std of the darkest ``share`` of the ``size``-square patches (the background's noise, codes)."""
     H, W = grey.shape
     h, w = H // size, W // size
@@ -212,39 +212,64 @@ def predicted_codes(lum, optics, radiance, colour, s: dict) -> np.ndarray:
     return np.mean([srgb_codes(radiance * c * v) for c in colour], axis=0)
 
 
-def fit_scene(samples: list, colour: tuple, fixed_optics: Optics | None) -> dict:
-    """Least squares of the forward model over a scene's LED samples (see the module docstring)."""
+#: Knots (normalised radius) of a fitted profile written as a table.
+TABLE_RHO = tuple(round(0.05 * k, 2) for k in range(21))
+
+
+def profile_luminaire(sigma: float, exponent: float, glow: float, glow_length: float) -> Luminaire:
+    """The face profile ``(1 - g) exp(-(rho / sigma)^p / 2) + g exp(-rho / t)``: a core and an exponential glow.
+
+    Without glow it is the product's ``peaked`` profile (edge level 0); with it, a
+    ``table`` profile on :data:`TABLE_RHO` (the product interpolates linearly).
+    """
+    if glow <= 0.0:
+        return Luminaire(profile="peaked", peak_sigma=sigma, peak_exponent=exponent, edge_level=0.0)
+    rho = np.array(TABLE_RHO)
+    val = (1.0 - glow) * np.exp(-0.5 * (rho / sigma) ** exponent) + glow * np.exp(-rho / glow_length)
+    return Luminaire(profile="table", profile_table=tuple((float(r), float(v)) for r, v in zip(rho, val)))
+
+
+def fit_scene(samples: list, colour: tuple, fixed_optics: Optics | None, glow: bool = False) -> dict:
+    """Least squares of the forward model over a scene's LED samples (see the module docstring).
+
+    Parameters: the core's sigma and exponent, with ``glow`` the glow's share and
+    decay length (normalised radius), without ``fixed_optics`` the PSF sigma and the
+    bloom's share and sigma, and each LED's radiance (log). No floor out to the rim:
+    it would end in a visible step there (the outline is where the glow has faded).
+    """
     n = len(samples)
-    # x: sigma, exponent, edge, [psf, bloom share, bloom sigma], log radiance per LED
     free_optics = fixed_optics is None
-    x0 = [0.5, 1.5, 0.05] + ([1.0, 0.05, 6.0] if free_optics else []) + [math.log(1.5)] * n
-    lo = [0.02, 0.3, 0.0] + ([0.3, 0.0, 1.0] if free_optics else []) + [math.log(0.05)] * n
-    hi = [5.0, 8.0, 0.9] + ([6.0, 0.6, 40.0] if free_optics else []) + [math.log(200.0)] * n
+    x0 = [0.5, 1.5] + ([0.05, 0.3] if glow else []) + ([1.0, 0.05, 6.0] if free_optics else [])
+    lo = [0.02, 0.3] + ([0.0, 0.03] if glow else []) + ([0.3, 0.0, 1.0] if free_optics else [])
+    hi = [5.0, 8.0] + ([0.6, 3.0] if glow else []) + ([6.0, 0.6, 80.0] if free_optics else [])
+    k = len(x0)
+    x0, lo, hi = x0 + [math.log(1.5)] * n, lo + [math.log(0.05)] * n, hi + [math.log(200.0)] * n
 
     def unpack(x):
-        lum = Luminaire(profile="peaked", peak_sigma=float(x[0]), peak_exponent=float(x[1]), edge_level=float(x[2]))
+        g, t = (float(x[2]), float(x[3])) if glow else (0.0, 1.0)
+        lum = profile_luminaire(float(x[0]), float(x[1]), g, t)
         if free_optics:
-            optics = Optics(psf_sigma_px=float(x[3]), bloom_fraction=float(x[4]), bloom_sigma_px=float(x[5]))
-            rad = np.exp(x[6:])
+            j = 4 if glow else 2
+            optics = Optics(psf_sigma_px=float(x[j]), bloom_fraction=float(x[j + 1]), bloom_sigma_px=float(x[j + 2]))
         else:
-            optics, rad = fixed_optics, np.exp(x[3:])
-        return lum, optics, rad
+            optics = fixed_optics
+        return lum, optics, np.exp(x[k:]), g, t
 
     def resid(x):
-        lum, optics, rad = unpack(x)
+        lum, optics, rad, _, _ = unpack(x)
         out = []
         for s, r in zip(samples, rad):
             out.append((predicted_codes(lum, optics, r, colour, s) - s["code"]) / math.sqrt(s["code"].size))
         return np.concatenate(out)
 
     sol = least_squares(resid, np.array(x0), bounds=(lo, hi), diff_step=1e-3, max_nfev=300)
-    lum, optics, rad = unpack(sol.x)
+    lum, optics, rad, g, t = unpack(sol.x)
     rms = float(np.sqrt(np.mean(np.concatenate(
         [(predicted_codes(lum, optics, r, colour, s) - s["code"]) ** 2 for s, r in zip(samples, rad)]))))
-    return {"peak_sigma": lum.peak_sigma, "peak_exponent": lum.peak_exponent, "edge_level": lum.edge_level,
+    return {"peak_sigma": float(sol.x[0]), "peak_exponent": float(sol.x[1]), "glow": g, "glow_length": t,
             "psf_sigma_px": optics.psf_sigma_px, "bloom_fraction": optics.bloom_fraction,
             "bloom_sigma_px": optics.bloom_sigma_px, "radiance_fill": [float(r) for r in rad], "rms_codes": rms,
-            "optics": optics}
+            "optics": optics, "luminaire": lum}
 
 
 # -- stripe timing: duty and effective exposure --------------------------------------------
@@ -303,6 +328,20 @@ def stripe_timing(img: np.ndarray, led: dict, readout_axis: str, row_time_s: flo
 
 # -- writing -------------------------------------------------------------------------------
 
+def profile_lines(f: dict) -> list:
+    """TOML lines of a fitted profile (``peaked`` without glow, else the table)."""
+    lum = f["luminaire"]
+    head = (f"# core: sigma {f['peak_sigma']:.3g} half sizes, exponent {f['peak_exponent']:.3g}; glow: share "
+            f"{f['glow']:.3g}, decay length {f['glow_length']:.3g} half sizes")
+    if lum.profile == "peaked":
+        return [head, 'profile = "peaked"', f"peak_sigma = {lum.peak_sigma:.3g}      # MEASURED (half sizes)",
+                f"peak_exponent = {lum.peak_exponent:.3g}   # MEASURED",
+                "edge_level = 0.0          # the glow fades before the outline (no step at the rim)"]
+    rho = ", ".join(f"{r:g}" for r, _ in lum.profile_table)
+    val = ", ".join(f"{v:.4g}" for _, v in lum.profile_table)
+    return [head, 'profile = "table"', f"profile_radius = [{rho}]", f"profile_value = [{val}]   # MEASURED"]
+
+
 def _block(lines: list) -> str:
     return "\n".join([MARK] + lines + [END]) + "\n"
 
@@ -339,6 +378,9 @@ def main(argv=None) -> int:
                     help="a room of the truth file and its scene file (repeat)")
     ap.add_argument("--camera", required=True, help="camera file to write the fitted imaging and optics into")
     ap.add_argument("--write", action="store_true", help="write the fitted values into the scene and camera files")
+    ap.add_argument("--glow", action="store_true",
+                    help="fit a core + exponential glow profile (a table) instead of the peaked core (on the "
+                         "development photos it lowers the RMS by 0.1 %% on the rig, 5 %% on the chandelier)")
     args = ap.parse_args(argv)
     folder = Path(args.photos)
     if not folder.is_dir():
@@ -355,6 +397,9 @@ def main(argv=None) -> int:
 
     all_photos = [p for _, ps in rooms.values() for p in ps]
     qualities = [q for q in (jpeg_quality(p) for p in all_photos) if q]
+    known_iso = [i for i in (photo_iso(p) for p in all_photos) if i]
+    iso_ref = statistics.median(known_iso) if known_iso else None
+    print(f"EXIF ISO: {known_iso} -> radiances at ISO {iso_ref}")
     quality = int(statistics.median(qualities)) if qualities else 0
     print(f"JPEG quality (IJG table fit): {qualities} -> {quality}")
 
@@ -363,7 +408,7 @@ def main(argv=None) -> int:
     for room, (scene_path, photos) in rooms.items():
         scene = load_scene(scene_path)
         axis = scene.camera.rolling_axis
-        samples, owners, ratios, timing = [], [], [], []
+        samples, owners, ratios, timing, isos = [], [], [], [], []
         for path in photos:
             img = read_image(path)
             dark.append(dark_patch_std(L.grey(img[::2, ::2])))
@@ -375,6 +420,7 @@ def main(argv=None) -> int:
                 half = int(round(max(1.6 * led["face_radius_px"], 3 * led["radius_px"], 40)))
                 samples.append(led_samples(img, led, axis, half))
                 owners.append(led["led_id"])
+                isos.append(photo_iso(path))
                 t = stripe_timing(img, led, axis, scene.camera.row_time_s, half)
                 if t is not None and t["rms"] <= 0.15:
                     timing.append((led["led_id"], t))
@@ -390,26 +436,33 @@ def main(argv=None) -> int:
         colour = np.array([rg, 1.0, bg])
         colour = colour / colour.mean()
         per_room[room] = dict(scene=scene, scene_path=scene_path, samples=samples, owners=owners,
-                              colour=colour, timing=timing)
+                              colour=colour, timing=timing, isos=isos)
         for led_id, t in timing:
             print(f"    LED {led_id}: duty {t['duty']:.3f}, exposure {t['exposure_lines']:.2f} lines, "
                   f"{t['frequency_hz']:.0f} Hz, rms {t['rms']:.3f}")
         print(f"{room}: linear R/G {rg:.3f}, B/G {bg:.3f} -> color_rgb {np.round(colour, 3).tolist()}")
 
-    # Optics from the room whose faces have the sharpest edges: first fit each freely, keep the
-    # one with the smallest fitted PSF + bloom spread.
-    free = {room: fit_scene(d["samples"], tuple(d["colour"]), None) for room, d in per_room.items()}
+    # The camera's optics: each room's freely fitted optics are tried on every room; the set
+    # with the least summed squared residual over all LEDs wins (one lens serves every scene).
+    free = {room: fit_scene(d["samples"], tuple(d["colour"]), None, args.glow) for room, d in per_room.items()}
     for room, f in free.items():
         print(f"{room} (optics free): " + ", ".join(f"{k} {v:.4g}" for k, v in f.items()
                                                      if isinstance(v, float)))
-    lens_room = min(free, key=lambda r: free[r]["psf_sigma_px"] + free[r]["bloom_fraction"] * free[r]["bloom_sigma_px"])
+    best = None
+    for lens_room, lf in free.items():
+        fits = {lens_room: lf}
+        for room, d in per_room.items():
+            if room != lens_room:
+                fits[room] = fit_scene(d["samples"], tuple(d["colour"]), lf["optics"], args.glow)
+                print(f"{room} (optics of {lens_room}): " + ", ".join(
+                    f"{k} {v:.4g}" for k, v in fits[room].items() if isinstance(v, float)))
+        sse = sum(fits[r]["rms_codes"] ** 2 * sum(s["code"].size for s in per_room[r]["samples"]) for r in fits)
+        print(f"optics of {lens_room}: summed squared residual {sse:.4g}")
+        if best is None or sse < best[0]:
+            best = (sse, lens_room, fits)
+    _, lens_room, fits = best
     optics = free[lens_room]["optics"]
-    fits = {lens_room: free[lens_room]}
-    for room, d in per_room.items():
-        if room != lens_room:
-            fits[room] = fit_scene(d["samples"], tuple(d["colour"]), optics)
-            print(f"{room} (optics of {lens_room}): " + ", ".join(f"{k} {v:.4g}" for k, v in fits[room].items()
-                                                                   if isinstance(v, float)))
+    print(f"camera optics: those of {lens_room}")
 
     sensor = SensorParams(cfa="RGGB", output="rgb", adc_bits=10, black_level=64.0, tone_curve="srgb",
                           jpeg_quality=quality, full_well_e=10000.0)
@@ -436,8 +489,8 @@ def main(argv=None) -> int:
     cam_path = Path(args.camera)
     text = cam_path.read_text()
     block = _block([
-        "# Fitted to the development photos: the lens from the flat lamps' outlines and glow (fully-on",
-        "# readout lines, forward model of face + Gaussian PSF + bloom, least squares), the JPEG quality",
+        "# Fitted to the photos: the lens (fully-on readout lines, forward model of face + Gaussian PSF +",
+        f"# bloom, least squares; the optics fitted on {lens_room}, which fit every scene best), the JPEG quality",
         "# from the photos' quantisation tables, the read noise from the background's grey std",
         f"# ({target:.2f} codes) matched by simulation. tone_curve, cfa, adc_bits, black_level and",
         "# full_well_e are ASSUMED (a phone's sRGB JPEG from a Bayer sensor; not identifiable here).",
@@ -469,8 +522,9 @@ def main(argv=None) -> int:
         name = f"{room}_measured"
         col = d["colour"]
         by_id = {}
-        for led_id, r in zip(d["owners"], f["radiance_fill"]):
-            by_id.setdefault(led_id, []).append(r)
+        for led_id, r, iso in zip(d["owners"], f["radiance_fill"], d["isos"]):
+            # The signal scales with the ISO (the camera's gain): radiances at the reference ISO.
+            by_id.setdefault(led_id, []).append(r * (iso_ref / iso if iso and iso_ref else 1.0))
         ref_fill = d["scene"].sensor.reference_fill
         rad = {i: statistics.median(v) / ref_fill for i, v in by_id.items()}
         med = statistics.median(rad.values())
@@ -483,12 +537,11 @@ def main(argv=None) -> int:
             f"{f['rms_codes']:.1f} codes); colour from the LEDs' unclipped",
             "# pixels made linear (R / G, B / G), normalised to a channel mean of 1. Each LED's radiance",
             "# (per [[leds]] table) is its fitted peak over the full well / reference_fill, median over the",
-            "# photos; LEDs in no photo take the others' median.",
+            "# photos, scaled to the photos' median ISO"
+            + (f" ({iso_ref:g}: a photo at another ISO renders with analog_gain = its ISO / {iso_ref:g})"
+               if iso_ref else "") + "; LEDs in no photo take the others' median.",
             f"[luminaires.{name}]",
-            'profile = "peaked"',
-            f"peak_sigma = {f['peak_sigma']:.3g}      # MEASURED (half sizes)",
-            f"peak_exponent = {f['peak_exponent']:.3g}   # MEASURED",
-            f"edge_level = {f['edge_level']:.3g}      # MEASURED",
+        ] + profile_lines(f) + [
             f"color_rgb = [{col[0]:.3g}, {col[1]:.3g}, {col[2]:.3g}]   # MEASURED (linear gains)",
         ])
         text = d["scene_path"].read_text()

@@ -172,10 +172,51 @@ def test_profile_fit_recovers_a_synthetic_bulb():
              "half": half, "face_radius_px": R}
         s["code"] = F.predicted_codes(lum, optics, rad, colour, s).astype(np.float32)
         samples.append(s)
-    fit = F.fit_scene(samples, colour, optics)
+    fit = F.fit_scene(samples, colour, optics, glow=False)
     assert fit["rms_codes"] < 1.0
     assert fit["peak_sigma"] == pytest.approx(0.35, rel=0.1)
     assert fit["radiance_fill"] == pytest.approx([2.0, 3.0], rel=0.1)
+
+
+def test_glow_profile_table_follows_its_formula():
+    from vlp_sim.sim.luminaire import profile_value
+
+    lum = F.profile_luminaire(0.3, 2.0, 0.1, 0.4)
+    rho = np.array([0.0, 0.2, 0.5, 1.0])
+    want = 0.9 * np.exp(-0.5 * (rho / 0.3) ** 2) + 0.1 * np.exp(-rho / 0.4)
+    assert lum.profile == "table"
+    assert np.allclose(profile_value(lum, rho), want, rtol=1e-6)
+    assert F.profile_luminaire(0.3, 2.0, 0.0, 0.4).profile == "peaked"
+
+
+def test_analog_gain_scales_codes_and_clips_at_the_adc(tmp_path):
+    from vlp_sim.config import Section
+    from vlp_sim.seeds import frame_rng
+    from vlp_sim.sim.sensor import SensorParams, load_sensor, raw_codes
+
+    p = SensorParams(adc_bits=12, shot_noise=False, read_noise_e=0.0, reference_exposure_s=1.0)
+    img = np.full((4, 4), 0.2, np.float32)
+    one = raw_codes(p, img, 1.0, frame_rng(0, 0)).astype(float)
+    eight = raw_codes(SensorParams(**{**p.__dict__, "analog_gain": 8.0}), img, 1.0, frame_rng(0, 0)).astype(float)
+    # 0.2 x 0.8 of full well = 655 codes of 4095; 8 x that clips at the ADC's top code.
+    assert np.allclose(one, round(0.16 * 4095)) and np.all(eight == 4095)
+    two = raw_codes(SensorParams(**{**p.__dict__, "analog_gain": 2.0}), img, 1.0, frame_rng(0, 0)).astype(float)
+    assert np.allclose(two, round(0.32 * 4095))
+    with pytest.raises(ConfigError, match="analog_gain"):
+        load_sensor(Section({"analog_gain": 0.0}, tmp_path / "s.toml"))
+
+
+def test_photo_iso_reads_exif(tmp_path):
+    from PIL import Image
+
+    im = Image.fromarray(np.zeros((8, 8, 3), np.uint8))
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[34855] = 400
+    im.save(tmp_path / "a.jpg", exif=exif)
+    im.save(tmp_path / "b.jpg")
+    assert v.io.photo_iso(tmp_path / "a.jpg") == 400.0
+    assert v.io.photo_iso(tmp_path / "b.jpg") is None
+    assert v.io.photo_iso(tmp_path / "missing.jpg") is None
 
 
 def test_marked_blocks_are_replaced_not_repeated():

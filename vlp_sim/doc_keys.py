@@ -131,6 +131,8 @@ DESCRIPTIONS = {
                                                "deg", "the file's"),
     ("load_sensor", "adc_bits"): ("ADC resolution: 8, 10, 12, 14 or 16", "bits"),
     ("load_sensor", "full_well_e"): ("full-well capacity", "electrons"),
+    ("load_sensor", "analog_gain"): ("gain before the ADC relative to the calibration's (ISO over the calibration "
+                                     "ISO); the ADC clips at its top code", ""),
     ("load_sensor", "read_noise_e"): ("standard deviation of the Gaussian read noise", "electrons"),
     ("load_sensor", "reference_fill"): ("fraction of the full well a fully-on reference LED reaches", ""),
     ("load_sensor", "reference_radiance"): ("radiance of that reference LED (scene units)", ""),

@@ -472,3 +472,20 @@ def read_image(path: str | Path) -> np.ndarray:
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]
     return img
+
+
+def photo_iso(path: str | Path) -> float | None:
+    """A photo's EXIF ISO speed (ISOSpeedRatings, tag 34855), None when the file holds none.
+
+    Read with Pillow (matplotlib's dependency); unreadable metadata counts as none.
+    """
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            v = im.getexif().get_ifd(0x8769).get(34855)
+    except (ImportError, OSError, ValueError, SyntaxError):
+        return None
+    if isinstance(v, (tuple, list)):
+        v = v[0] if v else None
+    return float(v) if isinstance(v, (int, float)) and v > 0 else None

@@ -428,7 +428,8 @@ def check_sensor(sensor, where: str = "scene") -> None:
     if not isinstance(sensor, SensorParams):
         raise TypeError(f"{where} must be a SensorParams, got {type(sensor).__name__}")
     bounds = {"full_well_e": (1.0, 1e9), "read_noise_e": (0.0, 1e6), "reference_fill": (1e-300, 10.0),
-              "reference_radiance": (1e-300, 1e9), "gamma": (0.1, 10.0), "dark_current_e": (0.0, 1e9)}
+              "reference_radiance": (1e-300, 1e9), "gamma": (0.1, 10.0), "dark_current_e": (0.0, 1e9),
+              "analog_gain": (0.01, 100.0)}
     for name, (lo, hi) in bounds.items():
         val = getattr(sensor, name)
         if not (_finite(val) and lo <= val <= hi):

@@ -112,6 +112,10 @@ class SensorParams:
         Choose each frame's exposure so that the ``auto_exposure_percentile``-th
         percentile of the signal reaches ``auto_exposure_target`` of full well,
         within ``auto_exposure_range_s``.
+    analog_gain : float
+        Gain before the ADC relative to the calibration's (a camera's ISO over the
+        ISO it was calibrated at): codes per electron times this; the ADC clips
+        at its top code, so a gain above 1 clips below full well.
     """
 
     full_well_e: float = 10000.0
@@ -144,6 +148,7 @@ class SensorParams:
     auto_exposure_target: float = 0.8
     auto_exposure_percentile: float = 99.9
     auto_exposure_range_s: tuple = (1e-6, 0.1)
+    analog_gain: float = 1.0
 
     @property
     def max_code(self) -> int:
@@ -212,7 +217,8 @@ class SensorParams:
              "black_level": self.black_level, "prnu": self.prnu, "dsnu_e": self.dsnu_e,
              "fixed_pattern_seed": self.fixed_pattern_seed, "row_noise_e": self.row_noise_e,
              "blooming": self.blooming, "blooming_length_px": self.blooming_length_px, "cfa": self.cfa,
-             "output": self.output, "jpeg_quality": self.jpeg_quality, "auto_exposure": self.auto_exposure}
+             "output": self.output, "jpeg_quality": self.jpeg_quality, "auto_exposure": self.auto_exposure,
+             "analog_gain": self.analog_gain}
         if self.colour:
             d.update(response_rgb=[list(r) for r in self.response_rgb], demosaic=self.demosaic,
                      white_balance_rgb=list(self.white_balance_rgb), auto_white_balance=self.auto_white_balance)
@@ -456,7 +462,7 @@ def raw_codes(p: SensorParams, radiance: np.ndarray, exposure_s: float, rng: np.
         offs = (rng.standard_normal(n_lines) * p.row_noise_e).astype(np.float32)
         out += offs[:, None] if line_axis == 0 else offs[None, :]
     # Full well, then the ADC: the pedestal keeps dim pixels' noise above zero.
-    scale = (p.max_code - p.black_level) / p.full_well_e
+    scale = (p.max_code - p.black_level) / p.full_well_e * p.analog_gain
     if p.adc_bits <= 8:
         np.clip(out, 0.0, np.float32(p.full_well_e), out=out)
         return cv2.convertScaleAbs(out, alpha=scale, beta=p.black_level)
@@ -485,7 +491,8 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
     ``output`` (grey, raw, rgb); ``demosaic`` (bilinear, vng, ea);
     ``white_balance_rgb``; ``auto_white_balance``; ``jpeg_quality`` (0 = PNG,
     1-100); ``auto_exposure``, ``auto_exposure_target`` (of full well),
-    ``auto_exposure_percentile``, ``auto_exposure_range_s`` ([min, max] s).
+    ``auto_exposure_percentile``, ``auto_exposure_range_s`` ([min, max] s);
+    ``analog_gain`` (relative, 0.01-100: ISO over the calibration's ISO).
     Combinations that cannot work are refused here, before anything is rendered.
     """
     b = base or SensorParams()
@@ -574,6 +581,7 @@ def load_sensor(sec: Section, base: SensorParams | None = None) -> SensorParams:
         auto_exposure_percentile=sec.number("auto_exposure_percentile", b.auto_exposure_percentile, min=50.0,
                                             max=100.0),
         auto_exposure_range_s=tuple(ae_range),
+        analog_gain=sec.number("analog_gain", b.analog_gain, min=0.01, max=100.0),
     )
     sec.finish()
     return p

@@ -22,6 +22,8 @@ Config::
     photo_root = "../../shared/realdata"   # VLP_SIM_REALDATA, when set, replaces it
     tolerance = 0.15
     seed = 0
+    reference_iso = 100    # optional: the ISO the scenes' radiances hold at; a photo's EXIF
+                           # ISO over it is the render's analog_gain
     [[photos]]
     file = "luxapose/2014-02-27--18-16-34-97.jpg"
     scene = "luxapose_test_rig"
@@ -35,7 +37,7 @@ import math
 import os
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -43,7 +45,7 @@ import numpy as np
 
 from ..config import Section, load_toml
 from ..errors import VlpSimError
-from ..io import atomic_write_bytes, json_bytes, read_image
+from ..io import atomic_write_bytes, json_bytes, photo_iso, read_image
 from ..sim.frame import FrameRenderer
 from ..sim.scene import load_scene
 from . import led_look as L
@@ -63,6 +65,7 @@ class SimVsRealConfig:
     photo_root: Path
     tolerance: float
     seed: int
+    reference_iso: float | None
     photos: tuple       # ((file, scene path), ...)
     causes: dict        # scene name -> {quantity: cause}
 
@@ -92,6 +95,7 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
     photo_root = Path(env) if env else (path.parent / text_root)
     tol = root.number("tolerance", 0.15, min=0.0, min_exclusive=True, max=10.0)
     seed = root.integer("seed", 0, min=0, max=2 ** 63 - 1)
+    ref_iso = root.number("reference_iso", None, min=1.0, max=1e6)
     photos = []
     for sec in root.sections("photos"):
         photos.append((Path(sec.string("file")), sec.resource("scene", "scenes")))
@@ -109,15 +113,23 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
         sub.finish()
     cs.finish()
     root.finish()
-    return SimVsRealConfig(name, desc, path, photo_root, tol, seed, tuple(photos), causes)
+    return SimVsRealConfig(name, desc, path, photo_root, tol, seed, ref_iso, tuple(photos), causes)
 
 
 # -- measuring -------------------------------------------------------------------------
 
 def phase_of(profile: np.ndarray, period_px: float) -> float:
-    """Phase (rad) of the stripes' fundamental along a profile (its first sample at 0)."""
-    x = np.arange(profile.size)
-    w = np.asarray(profile, float) - float(np.mean(profile))
+    """Phase (rad) of the stripes' fundamental along a profile (its first sample at 0).
+
+    Taken on the profile normalised between its envelopes, over its bright part
+    (:func:`vlp_sim.study.led_look.normalised`): the LED's own envelope, a bump about
+    a period wide, would otherwise lend the fundamental a phase of its own.
+    """
+    n, m = L.normalised(np.asarray(profile, np.float32), period_px)
+    if m.sum() < 2:
+        m = np.ones(n.shape, bool)
+    x = np.flatnonzero(m)
+    w = n[m] - 0.5
     z = np.sum(w * np.exp(-2j * math.pi * x / period_px))
     return float(np.angle(z))
 
@@ -173,7 +185,8 @@ def _figure(real: np.ndarray, render: np.ndarray, m: dict, period_px: float, axi
 def _render_matched(fr: FrameRenderer, scene, pose, leds: list, real: np.ndarray, seed: int) -> np.ndarray:
     """The render at ``pose`` with each LED's stripe phase shifted onto the photo's."""
     bases = fr.bases(pose, seed=seed)
-    first = fr.frame(bases, seed=seed).codes
+    # Phases given (zero), not drawn: the shifts below are measured from this frame.
+    first = fr.frame(bases, seed=seed, phases=[0.0] * len(scene.leds)).codes
     axis = scene.camera.rolling_axis
     phases = [0.0] * len(scene.leds)
     for led in leds:
@@ -207,23 +220,25 @@ def run_sim_vs_real(cfg: SimVsRealConfig, out: str | Path) -> dict:
     if missing:
         raise VlpSimError(f"{len(missing)} of {len(cfg.photos)} photos not found (looked in {cfg.photo_root}; point "
                           f"{ENV_ROOT} at the folder holding them): {', '.join(missing[:3])}")
-    scenes, renderers, rows, photos = {}, {}, [], []
+    scenes, rows, photos = {}, [], []
     for file, scene_path in cfg.photos:
         t0 = time.perf_counter()
         if scene_path not in scenes:
             scenes[scene_path] = load_scene(scene_path)
-            renderers[scene_path] = FrameRenderer(scenes[scene_path])
         scene = scenes[scene_path]
         real = read_image(cfg.photo_root / file)
         fix, leds = L.photo_leds(real, scene)
         pose = L.pose_of(fix)
+        iso = photo_iso(cfg.photo_root / file)
+        gain = iso / cfg.reference_iso if (iso and cfg.reference_iso) else 1.0
         entry = {"photo": file.name, "scene": scene.name, "fix": fix["status"], "reason": fix.get("reason", ""),
-                 "leds": len(leds)}
+                 "leds": len(leds), "iso": iso, "analog_gain": gain}
         if pose is None:
             entry["time_s"] = time.perf_counter() - t0
             photos.append(entry)
             continue
-        render = _render_matched(renderers[scene_path], scene, pose, leds, real, cfg.seed)
+        shot = scene.replace(sensor=replace(scene.sensor, analog_gain=scene.sensor.analog_gain * gain))
+        render = _render_matched(FrameRenderer(shot), shot, pose, leds, real, cfg.seed)
         axis = scene.camera.rolling_axis
         for led in leds:
             half = crop_half(led)
