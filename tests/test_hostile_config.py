@@ -252,11 +252,14 @@ def test_experiment_default_model_follows_the_codebook_in_use(tmp_path):
 
 def test_shipped_configs_still_load():
     from vlp_sim.study.real_photos import is_real_photos_config, load_real_photos
+    from vlp_sim.study.sim_vs_real import is_sim_vs_real_config, load_sim_vs_real
 
     for p in sorted((ROOT / "experiments").glob("*.toml")):
         text = p.read_text()
         if is_real_photos_config(p):
             load_real_photos(p)  # photos are checked when the report runs, not when the config loads
+        elif is_sim_vs_real_config(p):
+            load_sim_vs_real(p)
         else:
             (load_experiment if 'kind = "experiment"' in text else load_dataset_config)(p)
 

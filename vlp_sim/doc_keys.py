@@ -49,6 +49,9 @@ KINDS = {
     "real_photos": ("Real-photo configs (`experiments/*.toml`, `kind = \"real_photos\"`)",
                     "photos to locate and what is known about them (`vlp-sim experiment`; docs/design.md "
                     "section 14)"),
+    "sim_vs_real": ("Sim-vs-real configs (`experiments/*.toml`, `kind = \"sim_vs_real\"`)",
+                    "photos to set beside renders of their scenes at the located poses (`vlp-sim experiment`; "
+                    "docs/design.md section 20)"),
 }
 
 #: Extra files that reach branches the shipped files do not take (parsed, never rendered).
@@ -79,6 +82,7 @@ PROBES = {
          'row_time_s = 2e-5\n'),
     ],
     "real_photos": [],
+    "sim_vs_real": [],
 }
 
 #: (parser function, key) or (parser function, "table.key") -> (description, units or None[, default text
@@ -270,6 +274,22 @@ DESCRIPTIONS = {
     ("load_real_photos", "y"): ("noted camera y [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "z"): ("noted camera z [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "note"): ("free text", None),
+    ("load_sim_vs_real", "kind"): ("`\"sim_vs_real\"`", None),
+    ("load_sim_vs_real", "name"): ("report name (default: the file's name without .toml)", None),
+    ("load_sim_vs_real", "description"): ("free text", None),
+    ("load_sim_vs_real", "photo_root"): ("folder the photos' paths start from (relative to this file); "
+                                         "$VLP_SIM_REALDATA replaces it when set", None),
+    ("load_sim_vs_real", "tolerance"): ("a quantity passes when the render's median is within this share of the "
+                                        "photos'", ""),
+    ("load_sim_vs_real", "seed"): ("seed of the renders' noise", ""),
+    ("load_sim_vs_real", "reference_iso"): ("ISO the scenes' radiances hold at; a photo's EXIF ISO over it is its "
+                                            "render's analog_gain", "", "unset (gain 1)"),
+    ("load_sim_vs_real", "photos"): ("one table per photo", None),
+    ("load_sim_vs_real", "file"): ("the photo, relative to photo_root", None),
+    ("load_sim_vs_real", "scene"): ("scene of the photo (shipped name or path)", None),
+    ("load_sim_vs_real", "group"): ("optional group name: medians per group of photos as well", None),
+    ("load_sim_vs_real", "causes"): ("[causes.SCENE] QUANTITY = \"why the gap remains\", shown where a quantity "
+                                     "misses the tolerance", None),
     ("load_sweep", "xy_m"): ("camera x, y drawn in [-xy_m, xy_m]", "m", None, ">= 0, <= half the room's "
                              "smaller side"),
 }
@@ -280,7 +300,7 @@ SUFFIX_UNITS = (("_px", "px"), ("_hz", "Hz"), ("_deg", "deg"), ("_s", "s"), ("_m
 GETTERS = ("number", "integer", "boolean", "string", "vector", "range", "resource", "raw", "section", "sections")
 #: Shipped-data kinds of the files of each file kind.
 FOLDERS = {"scene": "scenes", "codebook": "led_profiles", "dataset": "experiments", "experiment": "experiments",
-           "camera": "cameras", "real_photos": "experiments"}
+           "camera": "cameras", "real_photos": "experiments", "sim_vs_real": "experiments"}
 _TYPES = {"number": "number", "integer": "integer", "boolean": "boolean", "string": "string",
           "raw": "any (checked by the parser)", "section": "table", "sections": "array of tables"}
 _PACKAGE = Path(__file__).resolve().parent
@@ -317,9 +337,11 @@ def _loader(kind: str):
     from .sim.scene import load_scene
     from .study.experiment import load_experiment
     from .study.real_photos import load_real_photos
+    from .study.sim_vs_real import load_sim_vs_real
 
     return {"scene": load_scene, "codebook": load_codebook, "dataset": load_dataset_config,
-            "experiment": load_experiment, "camera": load_camera_file, "real_photos": load_real_photos}[kind]
+            "experiment": load_experiment, "camera": load_camera_file, "real_photos": load_real_photos,
+            "sim_vs_real": load_sim_vs_real}[kind]
 
 
 def _file_kind(path: Path) -> str | None:
@@ -328,7 +350,7 @@ def _file_kind(path: Path) -> str | None:
     folder = path.parent.name
     if folder == "experiments":
         k = load_toml(path).get("kind", "dataset")
-        return k if k in ("dataset", "experiment", "real_photos") else None
+        return k if k in ("dataset", "experiment", "real_photos", "sim_vs_real") else None
     return {"scenes": "scene", "led_profiles": "codebook", "cameras": "camera"}.get(folder)
 
 

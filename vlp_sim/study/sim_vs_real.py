@@ -27,6 +27,7 @@ Config::
     [[photos]]
     file = "luxapose/2014-02-27--18-16-34-97.jpg"
     scene = "luxapose_test_rig"
+    group = "floor"        # optional: medians per group of photos too
     [causes.luxapose_test_rig]
     edge_width_px = "why the gap remains"
 """
@@ -98,18 +99,18 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
     ref_iso = root.number("reference_iso", None, min=1.0, max=1e6)
     photos = []
     for sec in root.sections("photos"):
-        photos.append((Path(sec.string("file")), sec.resource("scene", "scenes")))
+        photos.append((Path(sec.string("file")), sec.resource("scene", "scenes"), sec.string("group", "")))
         sec.finish()
     if not photos:
         raise root.error("photos", "a sim_vs_real config needs at least one [[photos]] table")
     causes = {}
     cs = root.section("causes", optional=True)
     for scene_name in list(cs.data):
-        sub = cs.section(scene_name)
+        sub = cs.section(scene_name, doc="a scene's causes (the table is named after the scene)")
         causes[scene_name] = {}
         for q in _QUANTITIES:
             if sub.has(q):
-                causes[scene_name][q] = sub.string(q)
+                causes[scene_name][q] = sub.string(q, doc=f"why the scene's {q} misses the tolerance")
         sub.finish()
     cs.finish()
     root.finish()
@@ -203,6 +204,21 @@ def _render_matched(fr: FrameRenderer, scene, pose, leds: list, real: np.ndarray
     return fr.frame(bases, seed=seed, phases=phases).codes
 
 
+def _medians(rs: list, cfg: SimVsRealConfig, scene_name: str) -> dict:
+    """Per quantity: the median real and rendered value over ``rs``, the gap, pass or the named cause."""
+    qs = {}
+    for q in _QUANTITIES:
+        a = [r[f"real_{q}"] for r in rs if math.isfinite(r[f"real_{q}"])]
+        b = [r[f"render_{q}"] for r in rs if math.isfinite(r[f"render_{q}"])]
+        ra = statistics.median(a) if a else math.nan
+        rb = statistics.median(b) if b else math.nan
+        gap = abs(rb - ra) / abs(ra) if a and b and ra != 0 else math.nan
+        ok = math.isfinite(gap) and gap <= cfg.tolerance
+        cause = "" if ok else cfg.causes.get(scene_name, {}).get(q, "cause not named")
+        qs[q] = {"real": ra, "render": rb, "gap": gap, "pass": ok, "cause": cause, "leds": len(a)}
+    return qs
+
+
 def _fmt(v, digits=3):
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}g}"
 
@@ -216,12 +232,12 @@ def run_sim_vs_real(cfg: SimVsRealConfig, out: str | Path) -> dict:
         Photos missing (named, with where they were looked for), unreadable files.
     """
     out = Path(out)
-    missing = [str(cfg.photo_root / f) for f, _ in cfg.photos if not (cfg.photo_root / f).is_file()]
+    missing = [str(cfg.photo_root / f) for f, _, _ in cfg.photos if not (cfg.photo_root / f).is_file()]
     if missing:
         raise VlpSimError(f"{len(missing)} of {len(cfg.photos)} photos not found (looked in {cfg.photo_root}; point "
                           f"{ENV_ROOT} at the folder holding them): {', '.join(missing[:3])}")
     scenes, rows, photos = {}, [], []
-    for file, scene_path in cfg.photos:
+    for file, scene_path, group in cfg.photos:
         t0 = time.perf_counter()
         if scene_path not in scenes:
             scenes[scene_path] = load_scene(scene_path)
@@ -251,7 +267,7 @@ def run_sim_vs_real(cfg: SimVsRealConfig, out: str | Path) -> dict:
                      f"depth {led['depth_m']:.2f} m")
             stem = f"{file.stem}__led{led['led_id']}"
             atomic_write_bytes(out / "crops" / f"{stem}.png", _figure(rc, sc, m, led["period_px"], axis, title))
-            rows.append({"photo": file.name, "scene": scene.name, "led_id": led["led_id"],
+            rows.append({"photo": file.name, "scene": scene.name, "group": group, "led_id": led["led_id"],
                          "depth_m": led["depth_m"], "period_px": led["period_px"],
                          **{f"real_{q}": m["real"][q] for q in _QUANTITIES},
                          **{f"render_{q}": m["render"][q] for q in _QUANTITIES},
@@ -259,22 +275,14 @@ def run_sim_vs_real(cfg: SimVsRealConfig, out: str | Path) -> dict:
         entry["time_s"] = time.perf_counter() - t0
         photos.append(entry)
         del real, render
-    per_scene = {}
-    for name in dict.fromkeys(r["scene"] for r in rows):
-        rs = [r for r in rows if r["scene"] == name]
-        qs = {}
-        for q in _QUANTITIES:
-            a = [r[f"real_{q}"] for r in rs if math.isfinite(r[f"real_{q}"])]
-            b = [r[f"render_{q}"] for r in rs if math.isfinite(r[f"render_{q}"])]
-            ra = statistics.median(a) if a else math.nan
-            rb = statistics.median(b) if b else math.nan
-            gap = abs(rb - ra) / abs(ra) if a and b and ra != 0 else math.nan
-            ok = math.isfinite(gap) and gap <= cfg.tolerance
-            cause = "" if ok else cfg.causes.get(name, {}).get(q, "cause not named")
-            qs[q] = {"real": ra, "render": rb, "gap": gap, "pass": ok, "cause": cause, "leds": len(a)}
-        per_scene[name] = qs
+    per_scene = {name: _medians([r for r in rows if r["scene"] == name], cfg, name)
+                 for name in dict.fromkeys(r["scene"] for r in rows)}
+    per_group = {}
+    for name, group in dict.fromkeys((r["scene"], r["group"]) for r in rows if r["group"]):
+        per_group[f"{name}: {group}"] = _medians([r for r in rows if r["scene"] == name and r["group"] == group],
+                                                 cfg, name)
     summary = {"name": cfg.name, "tolerance": cfg.tolerance, "photos": photos, "leds": rows, "scenes": per_scene,
-               "quantities": L.QUANTITIES}
+               "groups": per_group, "quantities": L.QUANTITIES}
     atomic_write_bytes(out / "summary.json", json_bytes(summary))
     atomic_write_bytes(out / "summary.md", _markdown(cfg, summary).encode())
     return summary
@@ -287,8 +295,10 @@ def _markdown(cfg: SimVsRealConfig, s: dict) -> str:
              "code (`vlp_sim/study/led_look.py`) on the photo's crop and on the render's, at the pose `locate` "
              f"finds; pass: relative gap <= {100 * cfg.tolerance:g} %.", "",
              "Quantities: " + "; ".join(f"**{k}**: {v}" for k, v in L.QUANTITIES.items()) + ".", ""]
-    for name, qs in s["scenes"].items():
-        lines += [f"## {name} (median over its LEDs)", "", "| quantity | real | render | gap | pass / cause |",
+    tables = [(f"{name} (median over its LEDs)", qs) for name, qs in s["scenes"].items()]
+    tables += [(f"{name} (median over the LEDs of these photos)", qs) for name, qs in s.get("groups", {}).items()]
+    for title, qs in tables:
+        lines += [f"## {title}", "", "| quantity | real | render | gap | pass / cause |",
                   "|---|---|---|---|---|"]
         for q, d in qs.items():
             verdict = "pass" if d["pass"] else f"not met: {d['cause']}"
