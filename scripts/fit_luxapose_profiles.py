@@ -336,7 +336,7 @@ def profile_lines(f: dict) -> list:
     if lum.profile == "peaked":
         return [head, 'profile = "peaked"', f"peak_sigma = {lum.peak_sigma:.3g}      # MEASURED (half sizes)",
                 f"peak_exponent = {lum.peak_exponent:.3g}   # MEASURED",
-                "edge_level = 0.0          # the glow fades before the outline (no step at the rim)"]
+                "edge_level = 0.0          # fixed: no floor (the fitted profile sets the level at the rim)"]
     rho = ", ".join(f"{r:g}" for r, _ in lum.profile_table)
     val = ", ".join(f"{v:.4g}" for _, v in lum.profile_table)
     return [head, 'profile = "table"', f"profile_radius = [{rho}]", f"profile_value = [{val}]   # MEASURED"]

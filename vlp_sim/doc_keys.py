@@ -274,9 +274,8 @@ DESCRIPTIONS = {
     ("load_real_photos", "y"): ("noted camera y [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "z"): ("noted camera z [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "note"): ("free text", None),
-    ("load_sim_vs_real", "kind"): ("`\"sim_vs_real\"`", None),
+    ("load_sim_vs_real", "kind"): ("`\"sim_vs_real\"`", None), ("load_sim_vs_real", "description"): ("free text", None),
     ("load_sim_vs_real", "name"): ("report name (default: the file's name without .toml)", None),
-    ("load_sim_vs_real", "description"): ("free text", None),
     ("load_sim_vs_real", "photo_root"): ("folder the photos' paths start from (relative to this file); "
                                          "$VLP_SIM_REALDATA replaces it when set", None),
     ("load_sim_vs_real", "tolerance"): ("a quantity passes when the render's median is within this share of the "
@@ -284,8 +283,7 @@ DESCRIPTIONS = {
     ("load_sim_vs_real", "seed"): ("seed of the renders' noise", ""),
     ("load_sim_vs_real", "reference_iso"): ("ISO the scenes' radiances hold at; a photo's EXIF ISO over it is its "
                                             "render's analog_gain", "", "unset (gain 1)"),
-    ("load_sim_vs_real", "photos"): ("one table per photo", None),
-    ("load_sim_vs_real", "file"): ("the photo, relative to photo_root", None),
+    ("load_sim_vs_real", "photos"): ("one table per photo", None), ("load_sim_vs_real", "file"): ("the photo", None),
     ("load_sim_vs_real", "scene"): ("scene of the photo (shipped name or path)", None),
     ("load_sim_vs_real", "group"): ("optional group name: medians per group of photos as well", None),
     ("load_sim_vs_real", "causes"): ("[causes.SCENE] QUANTITY = \"why the gap remains\", shown where a quantity "
