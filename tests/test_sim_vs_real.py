@@ -324,6 +324,9 @@ def test_config_errors_and_missing_photos(tmp_path):
     p.write_text('kind = "sim_vs_real"\ntolerance = -1\n[[photos]]\nfile = "a.jpg"\nscene = "luxapose_test_rig"\n')
     with pytest.raises(ConfigError, match="tolerance"):
         S.load_sim_vs_real(p)
+    p.write_text('kind = "sim_vs_real"\nreference_iso = 0\n[[photos]]\nfile = "a.jpg"\nscene = "luxapose_test_rig"\n')
+    with pytest.raises(ConfigError, match=r"x\.toml.*reference_iso"):
+        S.load_sim_vs_real(p)
     p.write_text(f'kind = "sim_vs_real"\nphoto_root = "{tmp_path}"\n[[photos]]\nfile = "a.jpg"\n'
                  'scene = "luxapose_test_rig"\n[causes.luxapose_test_rig]\nduty = "why"\n')
     cfg = S.load_sim_vs_real(p)
