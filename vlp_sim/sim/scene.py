@@ -428,7 +428,8 @@ def check_sensor(sensor, where: str = "scene") -> None:
     if not isinstance(sensor, SensorParams):
         raise TypeError(f"{where} must be a SensorParams, got {type(sensor).__name__}")
     bounds = {"full_well_e": (1.0, 1e9), "read_noise_e": (0.0, 1e6), "reference_fill": (1e-300, 10.0),
-              "reference_radiance": (1e-300, 1e9), "gamma": (0.1, 10.0), "dark_current_e": (0.0, 1e9)}
+              "reference_radiance": (1e-300, 1e9), "gamma": (0.1, 10.0), "dark_current_e": (0.0, 1e9),
+              "analog_gain": (0.01, 100.0)}
     for name, (lo, hi) in bounds.items():
         val = getattr(sensor, name)
         if not (_finite(val) and lo <= val <= hi):
@@ -947,7 +948,12 @@ def load_scene(path: str | Path) -> Scene:
             and pose.position_m[2] >= 0):
         raise ps.error("position_m", f"camera at {list(pose.position_m)} m is outside the room")
 
-    sensor = load_sensor(root.section("sensor", optional=True))
+    # A camera file's [imaging] table (its measured response and processing) is the
+    # base the scene's [sensor] keys override.
+    imaging = None
+    if cs.has("model"):
+        imaging = load_camera_file(cs.resource("model", "cameras")).imaging
+    sensor = load_sensor(root.section("sensor", optional=True), imaging)
     if sensor.reference_exposure_s is None:
         # The calibration holds at the scene camera's exposure unless the file says otherwise.
         sensor = replace(sensor, reference_exposure_s=camera.exposure_s)
