@@ -21,6 +21,11 @@ otherwise follow the key's suffix (``_m``, ``_s``, ``_hz``, ``_deg``, ``_px``,
 default to the values of ``base`` (a dataset's ``[camera]`` to the scene's).
 
 This module sits on top of the package (it runs every loader), beside the CLI.
+
+Length: most of it is data, the :data:`DESCRIPTIONS` of keys whose getters carry
+no ``doc=`` and the :data:`PROBES` that reach every parser branch; each grows
+with the keys it documents, and split across modules they would only be harder
+to keep next to the runner that reads them.
 """
 from __future__ import annotations
 
