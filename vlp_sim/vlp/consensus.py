@@ -39,6 +39,7 @@ import numpy as np
 
 from .gates import gate_fix, image_sigma_px, pose_parameters
 from .solver import Fix, solve_pose
+from .solver_batch import solve_exact_batch
 
 __all__ = ["consensus_fix", "ASSOC_TOL_F", "ASSOC_TOL_F_GRAVITY", "PAIR_LEDS"]
 
@@ -162,38 +163,54 @@ def _associate(px, cands, usable, camera, gravity, bounds, view_m, confidences, 
     P = np.array([p for _, _, p in flat], float)
     owner = np.array([k for k, _, _ in flat])
     obs_px = np.array([px[k] for k, _, _ in flat], float)
-    scored = []
+    # Every pair hypothesis at once (the batch exact solver: the same fixes as one
+    # solve_pose call each, ~100x faster; the room bounds are only a check on the
+    # exact solution, applied after). Keys of the map are indices into ``flat``.
+    start = {}
+    for j, (k, _, _) in enumerate(flat):
+        start.setdefault(k, j)
+    ids, pix = [], []
     for a, b in itertools.combinations(order, 2):
-        for (ia, pa), (ib, pb) in itertools.product(cands[a], cands[b]):
-            if math.hypot(pa[0] - pb[0], pa[1] - pb[1]) > view_m or np.allclose(pa, pb):
-                continue
-            f = solve_pose([(0, px[a]), (1, px[b])], {0: pa, 1: pb}, camera, method="exact", gravity=gravity,
-                           bounds=bounds)
-            if not f.ok:
-                continue
-            pose = f.pose
-            zc = camera.to_camera(P, pose)[:, 2]
-            uv = camera.project(P, pose)
-            err = np.where(zc > 0, np.hypot(*(uv - obs_px).T), np.inf)
-            best = {}
-            for j in np.argsort(err):
-                k = int(owner[j])
-                if err[j] > tol:
-                    break
-                if k not in best:
-                    best[k] = j
-            # One luminaire explains at most one detection: keep the closer.
-            seen = {}
-            for k, j in sorted(best.items(), key=lambda kv: err[kv[1]]):
-                key = tuple(np.round(P[j], 6))
-                if key not in seen:
-                    seen[key] = k
-            assign = [(k, flat[best[k]][1], flat[best[k]][2]) for k in sorted(seen.values())]
-            if len(assign) < 2:
-                continue
-            cost = float(sum(min(err[best[k]], tol) for k, _, _ in assign))
-            score = round(sum(weight[k][lid] for k, lid, _ in assign), 6)
-            scored.append((score, cost, np.asarray(f.position_m), assign))
+        for ja, (_, pa) in enumerate(cands[a]):
+            for jb, (_, pb) in enumerate(cands[b]):
+                if math.hypot(pa[0] - pb[0], pa[1] - pb[1]) > view_m or np.array_equal(pa, pb):
+                    continue
+                ids.append((start[a] + ja, start[b] + jb))
+                pix.append((px[a], px[b]))
+    if not ids:
+        return []
+    lmap = {j: P[j] for j in range(len(flat))}
+    batch = solve_exact_batch(np.array(ids, dtype=object), np.array(pix, float), lmap, camera, gravity=gravity)
+    keep = batch.ok.copy()
+    if bounds is not None:
+        for axis, (lo, hi) in enumerate(bounds):
+            keep &= (batch.position_m[:, axis] >= lo) & (batch.position_m[:, axis] <= hi)
+    scored = []
+    for i in np.flatnonzero(keep):
+        f = batch.fix(i)
+        pose = f.pose
+        zc = camera.to_camera(P, pose)[:, 2]
+        uv = camera.project(P, pose)
+        err = np.where(zc > 0, np.hypot(*(uv - obs_px).T), np.inf)
+        best = {}
+        for j in np.argsort(err):
+            k = int(owner[j])
+            if err[j] > tol:
+                break
+            if k not in best:
+                best[k] = j
+        # One luminaire explains at most one detection: keep the closer.
+        seen = {}
+        for k, j in sorted(best.items(), key=lambda kv: err[kv[1]]):
+            key = tuple(np.round(P[j], 6))
+            if key not in seen:
+                seen[key] = k
+        assign = [(k, flat[best[k]][1], flat[best[k]][2]) for k in sorted(seen.values())]
+        if len(assign) < 2:
+            continue
+        cost = float(sum(min(err[best[k]], tol) for k, _, _ in assign))
+        score = round(sum(weight[k][lid] for k, lid, _ in assign), 6)
+        scored.append((score, cost, np.asarray(f.position_m), assign))
     if not scored:
         return []
     top = max(s[0] for s in scored)
