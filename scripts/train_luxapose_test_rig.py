@@ -106,7 +106,7 @@ def locate_photo(scene: str, photo: Path, model: Path, truth_leds: list, by_hz: 
     from vlp_sim.vlp.locate import locate_detailed
 
     p = run([*VLP, "locate", photo, "--scene", scene, "--model", model], log, capture=True, check=False)
-    if p.returncode not in (0, 1):
+    if p.returncode not in (0, 1, 3):   # a fix, no fix, a suspect fix (docs/design.md section 21)
         sys.stderr.write(p.stderr)
         raise SystemExit(f"vlp-sim locate failed on {photo}")
     out = json.loads(p.stdout)
@@ -218,6 +218,7 @@ def report(scene: str, dsets: dict, mdir: Path, cfgs: dict, log: list) -> dict:
                 "train_samples": info["payload"]["info"]["train_samples"],
                 "real_correct": sum(r["correct"] for r in leds), "real_leds": len(leds),
                 "real_fixes_ok": sum(p["status"] == "ok" for p in per_photo.values()),
+                "real_fixes_suspect": sum(p["status"] == "suspect" for p in per_photo.values()),
                 "real_spurious_identified": sum(1 for p in per_photo.values() for e in p["unmatched_detections"]
                                                 if e["predicted_id"] is not None),
                 "photos": per_photo,
@@ -275,14 +276,14 @@ def summary_md(s: dict) -> str:
                   f"{d['test']['frames']} frames ({d['test']['led_observations']} LED images, seed "
                   f"{d['test']['seed']}). Real: the {n_real} striped LEDs of {len(rig['photos'])} development photos.",
                   "",
-                  "| features | model | held-out renders | real LEDs right | locate status ok | mean / min confidence "
+                  "| features | model | held-out renders | real LEDs right | locate ok / suspect | mean / min confidence "
                   "(real) | spurious detections given an ID |",
                   "|---|---|---|---|---|---|---|"]
         for r in rig["runs"].values():
             confs = [led["confidence"] for p in r["photos"].values() for led in p["leds"]
                      if led["confidence"] is not None]
             lines.append(f"| {r['features']} | {r['model'].upper()} | {100 * r['heldout_accuracy']:.1f} % | "
-                         f"{r['real_correct']} / {r['real_leds']} | {r['real_fixes_ok']} / {len(r['photos'])} | "
+                         f"{r['real_correct']} / {r['real_leds']} | {r['real_fixes_ok']} / {r.get('real_fixes_suspect', 0)} of {len(r['photos'])} | "
                          f"{_mean(confs):.3f} / {min(confs) if confs else float('nan'):.3f} | "
                          f"{r['real_spurious_identified']} |")
         sm = rig["shipped_model"]
@@ -301,8 +302,8 @@ def summary_md(s: dict) -> str:
                                  f"({led['true_id']}) | {led['predicted_id']} | {conf} | "
                                  f"{'yes' if led['correct'] else '**no**'} | {led.get('stripe_period_lines', '-')} | "
                                  f"{led.get('radius_px', '-')} |")
-        lines += ["", f"`locate` status per model and photo ({scene}; \"ok\" is the solver's status: a fix from "
-                  "wrongly identified LEDs is ok but wrong):", ""]
+        lines += ["", f"`locate` status per model and photo ({scene}; \"ok\" means every plausibility gate passed; "
+                  "\"suspect\": a pose exists but a gate could not be passed, with the reason):", ""]
         for r in rig["runs"].values():
             st = "; ".join(f"{ph}: {p['status']}" + (f" ({p['reason']})" if p["reason"] else "")
                            for ph, p in r["photos"].items())

@@ -276,6 +276,10 @@ def test_report_on_two_photos(truth, tmp_path, capsys, monkeypatch):
     assert t["photos"] == 2 and t["leds_present"] == 7 and t["leds_found"] == 7 and t["ids_right"] == 7
     # 01-25-07-75 has three LEDs: its P3P fix has an exact alternative 10 m away, so it is suspect.
     assert t["ids_wrong"] == 0 and t["unmodulated_identified"] == 0 and t["fixes_with_3_leds"] == 1
+    assert t["suspect_with_3_leds"] == 1
+    suspect = next(p for p in s["photos"] if p["status"] == "suspect")
+    # A suspect fix keeps its pose in the report (with the reason), as locate prints it.
+    assert "01-25-07-75" in suspect["photo"] and suspect["position_m"] is not None and suspect["reason"]
     for name in ("summary.md", "photos.csv", "leds.csv"):
         assert (out / name).stat().st_size > 0
     for p in s["photos"]:

@@ -368,8 +368,9 @@ def cmd_experiment(args) -> int:
         summary = run_real_photos(load_real_photos(path), out_dir(args.out))
         t = summary["totals"]
         print(f"{summary['name']}: {t['photos']} photos, {t['leds_found']} of {t['leds_present']} LEDs found, "
-              f"{t['ids_right']} IDs right, {t['ids_wrong']} wrong; {t['fixes_with_3_leds']} of "
-              f"{t['photos_with_3_leds']} photos with 3+ LEDs fixed -> {args.out}/summary.md")
+              f"{t['ids_right']} IDs right, {t['ids_wrong']} wrong; {t['fixes_with_3_leds']} ok and "
+              f"{t['suspect_with_3_leds']} suspect fixes of {t['photos_with_3_leds']} photos with 3+ LEDs "
+              f"-> {args.out}/summary.md")
         return 0
     exp = load_experiment(path)
     sched = _scheduler(args, exp.scenarios[0].dataset.scheduler if exp.scenarios else None)

@@ -196,8 +196,10 @@ def _score(spec: PhotoSpec, res, radius_px: float, scene) -> tuple[dict, list]:
                     math.hypot(d["center_px"][0] - a, d["center_px"][1] - b) <= max(radius_px, d["radius_px"]))
     errs = [abs(r["frequency_error_rel"]) for r in rows if r["frequency_error_rel"] is not None]
     fix = res.fix
+    # A suspect fix has a pose too (docs/design.md section 21): shown with its status.
+    posed = fix.status in ("ok", "suspect") and fix.position_m is not None
     in_range = None
-    if fix.ok and spec.camera_range_m:
+    if posed and spec.camera_range_m:
         in_range = all(lo <= fix.position_m["xyz".index(ax)] <= hi for ax, (lo, hi) in spec.camera_range_m.items())
     photo = {
         "photo": spec.file.name, "scene": scene.name, "leds_present": len(spec.leds),
@@ -208,7 +210,7 @@ def _score(spec: PhotoSpec, res, radius_px: float, scene) -> tuple[dict, list]:
         "freq_error_median_rel": statistics.median(errs) if errs else None,
         "freq_error_max_rel": max(errs) if errs else None,
         "status": fix.status, "reason": fix.reason, "method": fix.method,
-        "position_m": [float(c) for c in fix.position_m] if fix.ok else None,
+        "position_m": [float(c) for c in fix.position_m] if posed else None,
         "yaw_deg": fix.yaw_deg, "roll_deg": fix.roll_deg, "pitch_deg": fix.pitch_deg,
         "residual_px": fix.residual_px, "leds_used": list(fix.leds_used), "ambiguous": fix.ambiguous,
         "alternatives": [dict(a) for a in fix.alternatives],
@@ -320,9 +322,9 @@ def _overlay(img: np.ndarray, spec: PhotoSpec, res, photo_row: dict, radius_px: 
     canvas[:_VIEW_H, :view.shape[1]] = view
     canvas[:grid.shape[0], view.shape[1] + 6:] = grid
     fix = res.fix
-    if fix.ok:
+    if fix.status in ("ok", "suspect") and fix.position_m is not None:
         p = fix.position_m
-        line = (f"fix ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, yaw {fix.yaw_deg:.0f}, roll {fix.roll_deg:.1f}, "
+        line = (("suspect " if fix.status == "suspect" else "") + f"fix ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, yaw {fix.yaw_deg:.0f}, roll {fix.roll_deg:.1f}, "
                 f"pitch {fix.pitch_deg:.1f} deg, residual {fix.residual_px:.2f} px"
                 + ("  [ambiguous]" if fix.ambiguous else ""))
     else:
@@ -346,10 +348,10 @@ def _markdown(cfg: RealPhotosConfig, photos: list, leds: list) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in photos:
         pos = "-" if p["position_m"] is None else "(" + ", ".join(f"{c:.2f}" for c in p["position_m"]) + ")"
-        ang = ("-" if p["status"] != "ok" else
+        ang = ("-" if p["position_m"] is None else
                f"{p['roll_deg']:.1f} / {p['pitch_deg']:.1f} / {p['yaw_deg']:.1f}" if p["roll_deg"] is not None
                else f"- / - / {p['yaw_deg']:.1f}")
-        fix = p["status"] + (" (ambiguous)" if p["ambiguous"] else "")
+        fix = p["status"] + (" (ambiguous)" if p["ambiguous"] and not p["reason"].startswith("ambiguous") else "")
         if p["status"] != "ok":
             fix += f": {p['reason']}"
         rng = "-" if p["in_noted_range"] is None else ("yes" if p["in_noted_range"] else "no")
@@ -449,6 +451,7 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
         "freq_error_max_rel": max(errs) if errs else None,
         "photos_with_3_leds": len(with_truth),
         "fixes_with_3_leds": sum(1 for p in with_truth if p["status"] == "ok"),
+        "suspect_with_3_leds": sum(1 for p in with_truth if p["status"] == "suspect"),
         "fixes_ambiguous": sum(1 for p in photos if p["ambiguous"]),
         "residual_max_px": max((p["residual_px"] for p in photos if p["residual_px"] is not None), default=None),
         "time_median_s": statistics.median(p["time_s"] for p in photos),
@@ -473,8 +476,8 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
     md += (f"\nTotals: {t['leds_found']} of {t['leds_present']} LEDs found, {t['ids_right']} IDs right, "
            f"{t['ids_wrong']} wrong, {t['spurious_identified']} spurious IDs, {t['unmodulated_identified']} "
            f"unmodulated lamps identified; frequency error median {_pct(t['freq_error_median_rel'], 2)} %, max "
-           f"{_pct(t['freq_error_max_rel'], 2)} %; {t['fixes_with_3_leds']} fixes of {t['photos_with_3_leds']} "
-           f"photos with 3+ LEDs ({t['fixes_ambiguous']} ambiguous); median time {t['time_median_s']:.2f} s per "
+           f"{_pct(t['freq_error_max_rel'], 2)} %; {t['fixes_with_3_leds']} ok and {t['suspect_with_3_leds']} "
+           f"suspect fixes of {t['photos_with_3_leds']} photos with 3+ LEDs ({t['fixes_ambiguous']} ambiguous); median time {t['time_median_s']:.2f} s per "
            "photo (detect + identify + solve, one process).\n")
     md += ("\nRow time from the striped detections and the scene's codebook frequencies (which LED is which "
            "unused; `vlp-sim calibrate-row-time`), against the camera file's:\n\n"

@@ -183,9 +183,12 @@ def exposure_problem(image: np.ndarray) -> str:
     """
     if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
         return ""
-    g = image if image.ndim == 2 else image.max(axis=2) if image.shape[2] <= 4 else image[..., 0]
-    step = max(1, int(math.sqrt(g.size / 20000.0)))
-    s = np.asarray(g[::step, ::step], dtype=np.float64)
+    # Sample before reducing the channels: a channel maximum over a whole 33.6 MP
+    # photo costs 0.8 s, over the ~20000 sampled pixels nothing.
+    step = max(1, int(math.sqrt(image.shape[0] * image.shape[1] / 20000.0)))
+    g = image[::step, ::step]
+    g = g if g.ndim == 2 else g.max(axis=2) if g.shape[2] <= 4 else g[..., 0]
+    s = np.asarray(g, dtype=np.float64)
     if image.dtype == np.uint8:
         full = 255.0
     elif image.dtype == np.uint16:
@@ -334,11 +337,13 @@ def locate_detailed(image: np.ndarray, scene: Scene, model=None, method: str = "
     if problem:
         return LocateResult(Fix.failed(problem), (), (), time.perf_counter() - t0, 0.0, 0.0, (),
                             id_method(scene, model), row_time_s=cam.row_time_s)
+    t_check = time.perf_counter() - t0
     stage = identify_stage(image, scene, model, cam, min_confidence, tolerance, row_time_se_s)
     t1 = time.perf_counter()
     fix, used = solve_stage(stage, scene, cam, method, gravity, near_xy)
     t2 = time.perf_counter()
-    return stage.result(fix, used, stage.t_detect_s, stage.t_identify_s, t2 - t1)
+    # The exposure check is part of looking at the image: counted with detection.
+    return stage.result(fix, used, t_check + stage.t_detect_s, stage.t_identify_s, t2 - t1)
 
 
 @dataclass
