@@ -256,6 +256,12 @@ class Section:
             raise self.error(name, str(exc)) from None
 
 
+
+def file_kind(path: str | Path):
+    """The ``kind`` a TOML config file states (``None`` when it states none)."""
+    data = load_toml(path)
+    return data.get("kind") if isinstance(data, dict) else None
+
 def _check_range(sec: Section, name: str, v: float, lo, hi, lo_ex: bool, hi_ex: bool) -> None:
     if lo is not None and (v < lo or (lo_ex and v == lo)):
         op = ">" if lo_ex else ">="

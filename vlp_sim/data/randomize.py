@@ -32,7 +32,6 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 from ..config import Section
 from ..seeds import plan_rng

@@ -39,7 +39,7 @@ from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
 from ..vlp.gates import gate_batch, gate_fix
 from ..vlp.locate import FREQUENCY, identify_stage, load_model, room_bounds, solve_stage
-from ..vlp.solver import Fix, solve_pose
+from ..vlp.solver import solve_pose
 from ..vlp.solver_batch import solve_pose_batch
 from .plots import experiment_figures, sweep_figures
 from .sweeps import load_sweep, sweep_dataset, sweep_poses

@@ -54,7 +54,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import Section, load_toml
+from ..config import Section, file_kind, load_toml
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes, png_bytes, read_image, to_jsonable
 from ..resources import resolve
@@ -63,7 +63,7 @@ from ..vlp.decoder import DEFAULT_TOLERANCE
 from ..vlp.locate import FREQUENCY, locate_detailed
 from ..vlp.row_time import fit_row_time, periods_from_detections
 
-__all__ = ["RealPhotosConfig", "load_real_photos", "run_real_photos", "is_real_photos_config", "ENV_ROOT"]
+__all__ = ["RealPhotosConfig", "load_real_photos", "run_real_photos", "is_real_photos_config", "photo_root", "ENV_ROOT"]
 
 #: Environment variable that, when set, replaces the config's ``photo_root``.
 ENV_ROOT = "VLP_SIM_REALDATA"
@@ -99,8 +99,14 @@ class RealPhotosConfig:
 
 def is_real_photos_config(path: str | Path) -> bool:
     """True when the TOML file at ``path`` says ``kind = "real_photos"``."""
-    data = load_toml(path)
-    return isinstance(data, dict) and data.get("kind") == "real_photos"
+    return file_kind(path) == "real_photos"
+
+
+def photo_root(path: Path, text_root: str) -> Path:
+    """Where a config's photos are: ``$VLP_SIM_REALDATA`` when set, else the config's
+    ``photo_root`` key ``text_root``, relative to the config file at ``path``."""
+    env = os.environ.get(ENV_ROOT)
+    return Path(env) if env else (path.parent / text_root)
 
 
 def load_real_photos(path: str | Path) -> RealPhotosConfig:
@@ -117,9 +123,7 @@ def load_real_photos(path: str | Path) -> RealPhotosConfig:
         raise root.error("kind", 'expected "real_photos"')
     name = root.string("name", path.stem)
     desc = root.string("description", "")
-    env = os.environ.get(ENV_ROOT)
-    text_root = root.string("photo_root", ".")
-    photo_root = Path(env) if env else (path.parent / text_root)
+    photos_at = photo_root(path, root.string("photo_root", "."))
     radius = root.number("match_radius_px", 30.0, min=1.0, max=1000.0)
     model = root.string("model", None)
     tol = root.number("tolerance", DEFAULT_TOLERANCE, min=0.0, min_exclusive=True, max=0.5, max_exclusive=True)
@@ -153,7 +157,7 @@ def load_real_photos(path: str | Path) -> RealPhotosConfig:
     if not photos:
         raise root.error("photos", "a real-photo config needs at least one [[photos]] table")
     root.finish()
-    return RealPhotosConfig(name, desc, path, photo_root, radius, model, tol, tuple(photos))
+    return RealPhotosConfig(name, desc, path, photos_at, radius, model, tol, tuple(photos))
 
 
 # ----------------------------------------------------------------------------- scoring

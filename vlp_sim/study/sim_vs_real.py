@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import io as _io
 import math
-import os
 import statistics
 import time
 from dataclasses import dataclass, replace
@@ -44,17 +43,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import Section, load_toml
+from ..config import Section, file_kind, load_toml
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes, photo_iso, read_image
 from ..sim.frame import FrameRenderer
 from ..sim.scene import load_scene
 from . import led_look as L
+from .real_photos import ENV_ROOT, photo_root
 
 __all__ = ["SimVsRealConfig", "load_sim_vs_real", "is_sim_vs_real_config", "run_sim_vs_real", "compare",
            "phase_of", "ENV_ROOT"]
 
-ENV_ROOT = "VLP_SIM_REALDATA"
 _QUANTITIES = [k for k in L.QUANTITIES]
 
 
@@ -73,8 +72,7 @@ class SimVsRealConfig:
 
 def is_sim_vs_real_config(path: str | Path) -> bool:
     """True when the TOML file at ``path`` says ``kind = "sim_vs_real"``."""
-    data = load_toml(path)
-    return isinstance(data, dict) and data.get("kind") == "sim_vs_real"
+    return file_kind(path) == "sim_vs_real"
 
 
 def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
@@ -91,9 +89,7 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
         raise root.error("kind", 'expected "sim_vs_real"')
     name = root.string("name", path.stem)
     desc = root.string("description", "")
-    env = os.environ.get(ENV_ROOT)
-    text_root = root.string("photo_root", ".")
-    photo_root = Path(env) if env else (path.parent / text_root)
+    photos_at = photo_root(path, root.string("photo_root", "."))
     tol = root.number("tolerance", 0.15, min=0.0, min_exclusive=True, max=10.0)
     seed = root.integer("seed", 0, min=0, max=2 ** 63 - 1)
     ref_iso = root.number("reference_iso", None, min=1.0, max=1e6)
@@ -114,7 +110,7 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
         sub.finish()
     cs.finish()
     root.finish()
-    return SimVsRealConfig(name, desc, path, photo_root, tol, seed, ref_iso, tuple(photos), causes)
+    return SimVsRealConfig(name, desc, path, photos_at, tol, seed, ref_iso, tuple(photos), causes)
 
 
 # -- measuring -------------------------------------------------------------------------
