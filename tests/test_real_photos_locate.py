@@ -133,6 +133,8 @@ def test_locate_real_photo(truth, name, capsys):
     assert out["residual_px"] <= (7.0 if "18-16-34-97" in name else 5.0)
     assert out["position_m"][2] < min(led.position_m[2] for led in sc.leds)
     assert len(out["leds_used"]) == len(info["leds"])
+    # Suspect or ok, the detections the pose came from say so.
+    assert sum(d["used"] for d in out["leds"]) == len(info["leds"]), [d["used"] for d in out["leds"]]
     if len(info["leds"]) >= 4 and name.startswith("2014"):
         # Four LEDs seen nearly face on: one pose (LM from SQPnP's and IPPE's starts
         # stopped 1.7 mm / 0.06 deg apart, which once read as two "ambiguous" poses).

@@ -250,7 +250,8 @@ class LocateResult:
         ``id_reason``.
         """
         kept = {id(i.observation) for i in self.identified}
-        used_ids = set(self.fix.leds_used) if self.fix.ok else set()
+        # A suspect fix is a pose too (with its doubt): its LEDs were used.
+        used_ids = set(self.fix.leds_used) if self.fix.status in ("ok", "suspect") else set()
         out = []
         for k, obs in enumerate(self.detections):
             P = float(obs.stripe_period_rows)
