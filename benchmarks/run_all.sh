@@ -9,7 +9,7 @@ mkdir -p "$out"
 py=.venv/bin/python
 run() { name=$1; shift; echo "== $name: $*"; "$py" "$@" | tee "$out/$name.txt"; }
 run render         benchmarks/bench_render.py --json "$out/render.json"
-run detection      benchmarks/bench_detection.py --json "$out/detection.json"
+run detection      benchmarks/bench_detection.py --repeats 400 --photos --hostile --json "$out/detection.json"
 run solver         benchmarks/bench_solver.py
 run classification benchmarks/bench_classification.py --model models/paper_rig.json
 run locate         benchmarks/bench_locate.py --json "$out/locate.json"
