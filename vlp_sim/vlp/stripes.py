@@ -133,8 +133,13 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     -------
     (n,) float32
     """
+    return _upper_envelope(p, period, _envelope_prep(p))
+
+
+def _envelope_prep(p: np.ndarray) -> tuple:
+    """The period-independent part of :func:`upper_envelope`: (positions, log profile,
+    samples off the exposure ramps), computed once per profile for all its periods."""
     n = p.size
-    pos = np.arange(n)
     pk = float(p.max())
     logp = np.log(np.maximum(p, 1e-4 * pk) if pk > 0 else np.full(n, 1e-30, np.float32))
     # Samples off the exposure ramps: within a factor 1.4 of both neighbours.
@@ -142,6 +147,19 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     flat = np.ones(n, bool)
     flat[1:] &= d < math.log(1.4)
     flat[:-1] &= d < math.log(1.4)
+    return np.arange(n), logp, flat
+
+
+def _envelope_key(n: int, period: float) -> tuple:
+    """What :func:`upper_envelope` of an ``n``-sample profile depends on in ``period``:
+    the moving-maximum length and the smoothing length (1 when it does not smooth)."""
+    k = int(0.25 * period) | 1
+    return max(int(int(period) + 1) | 1, 1), (k if k > 1 and n > k else 1)
+
+
+def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
+    n = p.size
+    pos, logp, flat = prep
     bright = p > 0.3 * _moving_max(p, int(period) + 1)
     U = p
     for _ in range(2):
@@ -295,8 +313,19 @@ def measure_stripes(p: np.ndarray, n_pix: np.ndarray | None = None, *, p_min: fl
         return None
     floor = 1e-3 * pk
 
+    prep = _envelope_prep(p)
+    cache = {}
+
     def normalised(period):
-        U = upper_envelope(p, period)
+        # Periods with the same moving-maximum and smoothing lengths give the same
+        # envelope: the final fit often reuses the best guess's.
+        key = _envelope_key(n, period)
+        if key not in cache:
+            cache[key] = _normalised(period)
+        return cache[key]
+
+    def _normalised(period):
+        U = _upper_envelope(p, period, prep)
         ok = U > floor
         q = np.where(ok, p / np.maximum(U, floor), 0.0).astype(np.float64)
         Um = float(U.max())
