@@ -406,7 +406,8 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
         # Where the core saturates, a line on an exposure ramp still peaks at full
         # scale; the line profile (which averages the fall-off around the core too)
         # tells it from a fully-on line: within 10 % of its envelope.
-        qn = prof / np.maximum(upper_envelope(prof.astype(np.float32), fit.period), 1e-6)
+        U = upper_envelope(prof.astype(np.float32), fit.period)   # (the stripe count below uses it too)
+        qn = prof / np.maximum(U, 1e-6)
         lines = np.arange(y0, y0 + h) - (by0 + r_lo)
         inside = (lines >= 0) & (lines < qn.size)
         q_on = np.zeros(h, bool)
@@ -456,7 +457,6 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
     beacon = beacon and fit.period <= 1.5 * (2.0 * ext_r + 2.0)
     n_br = 0
     if fit is not None:
-        U = upper_envelope(prof.astype(np.float32), fit.period)
         lo_r, hi_r = int(math.floor(cy - ext_r)) - by0 - r_lo, int(math.ceil(cy + ext_r)) - by0 - r_lo
         seg = (prof > 0.5 * U)[max(lo_r, 0):max(hi_r + 1, 0)]
         n_br = int(np.count_nonzero(seg[1:] & ~seg[:-1])) + int(seg[:1].sum()) if seg.size else 0

@@ -174,9 +174,9 @@ def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
         starts = np.flatnonzero(new_run)
         pv = p[idx]
         run_of = np.cumsum(new_run) - 1
-        run_max = np.maximum.reduceat(pv, starts)
-        top = pv >= run_max[run_of]
-        good = flat[idx] & (pv >= 0.5 * run_max[run_of])
+        rm = np.maximum.reduceat(pv, starts)[run_of]
+        top = pv >= rm
+        good = flat[idx] & (pv >= 0.5 * rm)
         has_good = np.maximum.reduceat(good, starts)
         knots = idx[np.where(has_good[run_of], good, top)]
         # Geometric interpolation across the dark runs: fall-offs are close to
@@ -192,12 +192,16 @@ def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
 
 
 def _design(t: np.ndarray, w: float, nh: int, tscale: float) -> np.ndarray:
-    cols = [np.ones_like(t), t * tscale]
+    B = np.empty((t.size, 2 + 2 * nh), t.dtype)
+    B[:, 0] = 1.0
+    np.multiply(t, tscale, out=B[:, 1])
     for h in range(1, nh + 1):
         a = (h * w) * t
-        cols.append(np.cos(a))
-        cols.append(np.sin(a))
-    return np.stack(cols, 1)
+        # cos / sin of the contiguous ``a``, then copied: the same values as columns
+        # stacked one by one.
+        B[:, 2 * h] = np.cos(a)
+        B[:, 2 * h + 1] = np.sin(a)
+    return B
 
 
 def _coarse(q: np.ndarray, wt: np.ndarray, p_min: float, p_max: float):
