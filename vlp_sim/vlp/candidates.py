@@ -276,7 +276,7 @@ def split_large(R: np.ndarray, box: tuple, bg: float, thr: float, s: int, roll_r
         if first is None:
             first = pk
         fill = np.zeros((h + 2, w + 2), np.uint8)
-        fill[1:-1, 1:-1] = free == 0
+        np.invert(free, out=fill[1:-1, 1:-1])   # free is 0 or 255: blanked pixels are barriers
         _, _, _, (cx, cy, cw, ch) = cv2.floodFill(
             sub, fill, (px, py), 0, loDiff=0.5 * (pk - bg), upDiff=1e30,
             flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))

@@ -237,7 +237,7 @@ def analyse_window(roi: np.ndarray, bg: float, noise: float, floor: float, *, p_
         # The core: pixels of the envelope above half the peak, connected to it, not
         # explained yet (blanked pixels are barriers of the fill).
         fill = np.zeros((H + 2, W + 2), np.uint8)
-        fill[1:-1, 1:-1] = free == 0
+        np.invert(free, out=fill[1:-1, 1:-1])   # free is 0 or 255: blanked pixels are barriers
         _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, (px, py), 0, loDiff=0.5 * pk, upDiff=1e30,
                                                  flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
         core = fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2
@@ -337,12 +337,13 @@ def _refill(A, F, free, box, seed, pk, L, noise, p_max):
     # bulb's glow, which carries the stripes too, is wider than its core).
     b_lo, b_hi = max(lo - L2, 0), min(hi + L2 + 1, H)
     c_lo, c_hi = max(x0 - w - 2, 0), min(x0 + 2 * w + 2, W)
-    F = F.copy()
+    # F is the caller's own closing, replaced by the result: updated in place (a
+    # copy of a megapixel window per luminaire cost more than the fill).
     local = cv2.morphologyEx(np.ascontiguousarray(A[b_lo:b_hi, c_lo:c_hi]), cv2.MORPH_CLOSE,
                              np.ones((L2, 1), np.uint8))
     np.maximum(F[b_lo:b_hi, c_lo:c_hi], local, out=F[b_lo:b_hi, c_lo:c_hi])
     fill = np.zeros((H + 2, W + 2), np.uint8)
-    fill[1:-1, 1:-1] = free == 0
+    np.invert(free, out=fill[1:-1, 1:-1])
     _, _, _, (x0, y0, w, h) = cv2.floodFill(F, fill, seed, 0, loDiff=0.5 * pk, upDiff=1e30,
                                              flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (2 << 8))
     return F, (x0, y0, w, h), fill[1 + y0:1 + y0 + h, 1 + x0:1 + x0 + w] == 2, f.period, (b_lo, b_hi, c_lo, c_hi)
