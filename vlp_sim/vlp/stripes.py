@@ -133,8 +133,13 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     -------
     (n,) float32
     """
+    return _upper_envelope(p, period, _envelope_prep(p))
+
+
+def _envelope_prep(p: np.ndarray) -> tuple:
+    """The period-independent part of :func:`upper_envelope`: (positions, log profile,
+    samples off the exposure ramps), computed once per profile for all its periods."""
     n = p.size
-    pos = np.arange(n)
     pk = float(p.max())
     logp = np.log(np.maximum(p, 1e-4 * pk) if pk > 0 else np.full(n, 1e-30, np.float32))
     # Samples off the exposure ramps: within a factor 1.4 of both neighbours.
@@ -142,6 +147,19 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     flat = np.ones(n, bool)
     flat[1:] &= d < math.log(1.4)
     flat[:-1] &= d < math.log(1.4)
+    return np.arange(n), logp, flat
+
+
+def _envelope_key(n: int, period: float) -> tuple:
+    """What :func:`upper_envelope` of an ``n``-sample profile depends on in ``period``:
+    the moving-maximum length and the smoothing length (1 when it does not smooth)."""
+    k = int(0.25 * period) | 1
+    return max(int(int(period) + 1) | 1, 1), (k if k > 1 and n > k else 1)
+
+
+def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
+    n = p.size
+    pos, logp, flat = prep
     bright = p > 0.3 * _moving_max(p, int(period) + 1)
     U = p
     for _ in range(2):
@@ -156,9 +174,9 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
         starts = np.flatnonzero(new_run)
         pv = p[idx]
         run_of = np.cumsum(new_run) - 1
-        run_max = np.maximum.reduceat(pv, starts)
-        top = pv >= run_max[run_of]
-        good = flat[idx] & (pv >= 0.5 * run_max[run_of])
+        rm = np.maximum.reduceat(pv, starts)[run_of]
+        top = pv >= rm
+        good = flat[idx] & (pv >= 0.5 * rm)
         has_good = np.maximum.reduceat(good, starts)
         knots = idx[np.where(has_good[run_of], good, top)]
         # Geometric interpolation across the dark runs: fall-offs are close to
@@ -174,12 +192,16 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
 
 
 def _design(t: np.ndarray, w: float, nh: int, tscale: float) -> np.ndarray:
-    cols = [np.ones_like(t), t * tscale]
+    B = np.empty((t.size, 2 + 2 * nh), t.dtype)
+    B[:, 0] = 1.0
+    np.multiply(t, tscale, out=B[:, 1])
     for h in range(1, nh + 1):
         a = (h * w) * t
-        cols.append(np.cos(a))
-        cols.append(np.sin(a))
-    return np.stack(cols, 1)
+        # cos / sin of the contiguous ``a``, then copied: the same values as columns
+        # stacked one by one.
+        B[:, 2 * h] = np.cos(a)
+        B[:, 2 * h + 1] = np.sin(a)
+    return B
 
 
 def _coarse(q: np.ndarray, wt: np.ndarray, p_min: float, p_max: float):
@@ -295,8 +317,19 @@ def measure_stripes(p: np.ndarray, n_pix: np.ndarray | None = None, *, p_min: fl
         return None
     floor = 1e-3 * pk
 
+    prep = _envelope_prep(p)
+    cache = {}
+
     def normalised(period):
-        U = upper_envelope(p, period)
+        # Periods with the same moving-maximum and smoothing lengths give the same
+        # envelope: the final fit often reuses the best guess's.
+        key = _envelope_key(n, period)
+        if key not in cache:
+            cache[key] = _normalised(period)
+        return cache[key]
+
+    def _normalised(period):
+        U = _upper_envelope(p, period, prep)
         ok = U > floor
         q = np.where(ok, p / np.maximum(U, floor), 0.0).astype(np.float64)
         Um = float(U.max())
