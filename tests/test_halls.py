@@ -181,3 +181,60 @@ def test_garage_occluders_are_scene_data(garage):
         garage.check_pose(v.Pose.from_degrees(-1.4, 4.5, 1.0, 0.0))
     assert garage.room.height < 3.0
     assert math.isclose(garage.id_reuse_distance_m(), 22.4)
+
+
+def test_merged_luminaire_mesh_lights_the_room_like_separate_meshes(hall):
+    """Above FINE_MESH_MAX luminaires the "vis" scene holds one mesh with a per-luminaire
+    radiance bitmap: its renders agree with one mesh and emitter per luminaire (Monte Carlo
+    noise apart), camera rays and next-event estimation alike, and stay linear in the powers."""
+    import dataclasses
+
+    import mitsuba as mi
+
+    from vlp_sim.sim.mitsuba_scene import luminaire_meshes, mitsuba_scene_dict, mitsuba_sensor
+    from vlp_sim.sim.render import Renderer
+
+    r = Renderer(hall)  # sets the variant; its meshes are merged
+    assert r._meshes.merged and "lums.emitter.radiance.data" in r._params["vis"]
+    cam = hall.camera.replace(width=96, height=72, fx=hall.camera.fx * 96 / hall.camera.width,
+                              fy=hall.camera.fy * 96 / hall.camera.width, cx=47.5, cy=35.5)
+    up = mitsuba_sensor(cam, look_at([0.3, -0.2, 1.0], [1.5, 0.8, 4.0]))  # faces against the ceiling
+    down = mitsuba_sensor(cam, look_at([0.3, -0.2, 1.5], [1.5, 0.8, 0.0]))  # the lit floor
+    rng = np.random.default_rng(3)
+    power = rng.uniform(0.0, 1.0, len(hall.leds))
+    power[rng.permutation(len(power))[:300]] = 0.0  # most off, as in a frame's ambient basis
+
+    def render(key_scene, sensor=up, spp=256, seed=5, hide=False):
+        img = mi.render(key_scene, sensor=sensor, integrator=r._integrators[hide], spp=spp, seed=seed)
+        return np.array(img, np.float64)[..., 0] if np.ndim(img) == 3 else np.array(img, np.float64)
+
+    r._set_vis(power, 0.0, uniform=True)
+    merged = render(r._scenes["vis"])
+    merged_refl = render(r._scenes["vis"], down)  # the floor lit by next-event estimation
+    # Linearity (same paths whatever the powers with uniform sampling): halves add up.
+    half = power * (np.arange(len(power)) % 2)
+    r._set_vis(half, 0.0, uniform=True)
+    a = render(r._scenes["vis"])
+    r._set_vis(power - half, 0.0, uniform=True)
+    b = render(r._scenes["vis"])
+    np.testing.assert_allclose(a + b, merged, rtol=1e-4, atol=1e-6 * merged.max())
+    # One emitter per luminaire, as small scenes have, radiances set directly.
+    sep = dataclasses.replace(luminaire_meshes(hall.leds), merged=False)
+    d = mitsuba_scene_dict(hall, "vis", sep)
+    scene = mi.load_dict(d, optimize=False)
+    params = mi.traverse(scene)
+    for k, p in enumerate(power):
+        params[f"lum_{k}.emitter.radiance.value"] = float(sep.radiance[k] * p)
+    if "ceiling.emitter.radiance.value" in params:
+        params["ceiling.emitter.radiance.value"] = 0.0  # as _set_vis(..., ambient=0) did
+    params.update()
+    ref, ref_refl = render(scene), render(scene, down)
+    # Faces seen directly: the same pixels at the same radiance.
+    direct = ref - render(scene, hide=True)
+    faces = direct > 0.2 * direct.max()
+    assert 20 < faces.sum() < 0.2 * faces.size
+    np.testing.assert_allclose(merged[faces], ref[faces], rtol=0.05)
+    # Reflections: means over the frame and its quadrants agree to Monte Carlo noise (~1 %).
+    assert (ref_refl > 0).mean() > 0.9
+    for sl in (np.s_[:, :], np.s_[:36, :48], np.s_[:36, 48:], np.s_[36:, :48], np.s_[36:, 48:]):
+        assert merged_refl[sl].mean() == pytest.approx(ref_refl[sl].mean(), rel=0.05)  # seed-to-seed spread ~2 %

@@ -86,6 +86,9 @@ class LuminaireMeshes:
         The same for the full-detail mesh the slot emitter takes.
     slot_vertices, slot_faces : int
         The largest single luminaire mesh at full detail (the budget of the switchable slot).
+    merged : bool
+        Whether the "vis" scene holds every face in one mesh (scenes of more than
+        ``FINE_MESH_MAX`` luminaires; see :func:`mitsuba_scene_dict`).
     """
 
     meshes: list
@@ -93,6 +96,7 @@ class LuminaireMeshes:
     slot_vertices: int
     slot_faces: int
     slot_radiance: list
+    merged: bool = False
 
 
 def luminaire_meshes(leds) -> LuminaireMeshes:
@@ -106,7 +110,25 @@ def luminaire_meshes(leds) -> LuminaireMeshes:
         slot_rad.append(rad[-1] if seg == FINE_SEGMENTS else emitter_radiance(led, FINE_SEGMENTS))
         Vf, Ff = led_mesh(led, FINE_SEGMENTS)
         max_v, max_f = max(max_v, len(Vf)), max(max_f, len(Ff))
-    return LuminaireMeshes(meshes, rad, max_v, max_f, slot_rad)
+    return LuminaireMeshes(meshes, rad, max_v, max_f, slot_rad, len(leds) > FINE_MESH_MAX)
+
+
+def merged_arrays(meshes: LuminaireMeshes) -> tuple:
+    """Every face in one mesh: ``(vertices (V, 3) m, faces (F, 3), texcoords (V, 2))``.
+
+    Luminaire k's vertices all carry the texture coordinate of texel k of a
+    ``2 x N`` radiance bitmap (both rows alike: Mitsuba's least size), so one
+    emitter gives each face its own radiance, seen alike by camera rays and by
+    next-event estimation (which evaluates the emitter at the sampled point's
+    texture coordinates).
+    """
+    n = len(meshes.meshes)
+    V = np.concatenate([v for v, _ in meshes.meshes]).astype(np.float32)
+    offsets = np.cumsum([0] + [len(v) for v, _ in meshes.meshes[:-1]])
+    F = np.concatenate([f + o for (_, f), o in zip(meshes.meshes, offsets)]).astype(np.uint32)
+    owner = np.repeat(np.arange(n), [len(v) for v, _ in meshes.meshes])
+    uv = np.stack([(owner + 0.5) / n, np.full(len(owner), 0.5)], axis=1).astype(np.float32)
+    return V, F, uv
 
 
 def slot_arrays(led: Led, n_vertices: int, n_faces: int) -> tuple:
@@ -120,15 +142,17 @@ def slot_arrays(led: Led, n_vertices: int, n_faces: int) -> tuple:
     return Vs, Fs
 
 
-def _mesh(mi, name: str, V, F, bsdf, emitter=None):
+def _mesh(mi, name: str, V, F, bsdf, emitter=None, uv=None):
     props = mi.Properties()
     props["bsdf"] = bsdf
     if emitter is not None:
         props["emitter"] = emitter
-    mesh = mi.Mesh(name, len(V), len(F), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
+    mesh = mi.Mesh(name, len(V), len(F), props=props, has_vertex_normals=False, has_vertex_texcoords=uv is not None)
     mp = mi.traverse(mesh)
     mp["vertex_positions"] = type(mp["vertex_positions"])(np.asarray(V, np.float32).ravel())
     mp["faces"] = type(mp["faces"])(np.asarray(F, np.uint32).ravel())
+    if uv is not None:
+        mp["vertex_texcoords"] = type(mp["vertex_texcoords"])(np.asarray(uv, np.float32).ravel())
     mp.update()
     return mesh
 
@@ -139,7 +163,13 @@ def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes 
     Two kinds:
 
     - ``"vis"``: luminaire k's face is the mesh ``lum_<k>`` with a uniform emitter
-      (switched by ``lum_<k>.emitter.radiance.value``), and the ceiling
+      (switched by ``lum_<k>.emitter.radiance.value``); in scenes of more than
+      ``FINE_MESH_MAX`` luminaires all faces are the one mesh ``lums`` whose
+      emitter's radiance is the ``2 x N`` bitmap ``lums.emitter.radiance.data``
+      (texel k: luminaire k, :func:`merged_arrays`). Dr.Jit traces every live
+      emitter, shape and BSDF at each virtual call, so hundreds of them made
+      every render in the process (the "hid" scene's too) cost ~10x the few
+      that one mesh costs. The ceiling
       (``ceiling``) carries the ambient light's emitter in a lit room. For the
       ambient basis (luminaires out of view at their mean output) and the
       reference path (any state).
@@ -196,7 +226,13 @@ def mitsuba_scene_dict(scene: Scene, kind: str = "vis", meshes: LuminaireMeshes 
             d[f"occ_{i}"] = {"type": "cylinder", "p0": (c - [0, 0, h]).tolist(), "p1": (c + [0, 0, h]).tolist(),
                              "radius": 0.5 * occ.size_m[0], "bsdf": diffuse(occ.reflectance)}
     off = {"type": "area", "radiance": {"type": "uniform", "value": 0.0}}
-    if kind == "vis":
+    if kind == "vis" and meshes.merged:
+        V, F, uv = merged_arrays(meshes)
+        tex = {"type": "bitmap", "data": mi.TensorXf(np.zeros((2, len(meshes.meshes), 1), np.float32)),
+               "filter_type": "nearest", "wrap_mode": "clamp", "raw": True}
+        d["lums"] = _mesh(mi, "lums", V, F, mi.load_dict(diffuse(0.0)),
+                          mi.load_dict({"type": "area", "radiance": tex}), uv)
+    elif kind == "vis":
         for k, (V, F) in enumerate(meshes.meshes):
             d[f"lum_{k}"] = _mesh(mi, f"lum_{k}", V, F, mi.load_dict(diffuse(0.0)), mi.load_dict(off))
     else:
@@ -257,4 +293,4 @@ def mitsuba_sensor(camera: Camera, pose: Pose, crop: tuple | None = None, scale:
 
 
 __all__ = ["led_to_world", "led_mesh", "LuminaireMeshes", "luminaire_meshes", "slot_arrays", "SLOT_OFFSET_M",
-           "emitter_radiance", "mitsuba_scene_dict", "mitsuba_sensor"]
+           "emitter_radiance", "merged_arrays", "mitsuba_scene_dict", "mitsuba_sensor"]

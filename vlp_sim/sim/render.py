@@ -47,7 +47,7 @@ from .composite import Basis, BasisSet, composite, line_weights, slot_phases
 from .cull import Visibility, visibility
 from .grid import lowres_film, remap_to_grid, to_pinhole_full
 from .luminaire import face_area_m2
-from .mitsuba_scene import luminaire_meshes, mitsuba_scene_dict, mitsuba_sensor, slot_arrays
+from .mitsuba_scene import luminaire_meshes, merged_arrays, mitsuba_scene_dict, mitsuba_sensor, slot_arrays
 from .optics import apply_psf, gaussian_blur, vignetting_factor
 from .raster import exposure_samples_for, rasterize
 from .scene import Scene
@@ -105,7 +105,9 @@ class Renderer:
             return
         self._meshes = luminaire_meshes(leds)
         params = self._params["vis"]
-        for k in moved:
+        if self._meshes.merged:
+            _assign(params, "lums.vertex_positions", merged_arrays(self._meshes)[0])
+        for k in moved if not self._meshes.merged else ():
             _assign(params, f"lum_{k}.vertex_positions", self._meshes.meshes[k][0])
         params.update()
         self._state = {"vis": None, "hid": None}
@@ -127,7 +129,12 @@ class Renderer:
         prev = self._state["vis"]
         old = np.frombuffer(prev[0]) if prev is not None and prev[2] == uniform else None
         flux = power * np.array(self.emitter_radiance) * np.array(self.face_areas)
-        for k in range(len(power)):
+        if self._meshes.merged:
+            # One emitter for all faces: samples follow area, not power (see mitsuba_scene_dict).
+            rad = np.repeat((power * np.array(self.emitter_radiance)).astype(np.float32).reshape(1, -1, 1), 2, axis=0)
+            params["lums.emitter.radiance.data"] = type(params["lums.emitter.radiance.data"])(rad)
+            params["lums.emitter.sampling_weight"] = 1.0 if uniform or flux.sum() == 0 else float(flux.sum())
+        for k in range(len(power)) if not self._meshes.merged else ():
             if old is not None and old[k] == power[k]:
                 continue
             params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
@@ -139,7 +146,7 @@ class Renderer:
             params["ceiling.emitter.radiance.value"] = self.scene.ambient_radiance * float(ambient)
             params["ceiling.emitter.sampling_weight"] = 1.0 if uniform else amb
         # Mitsuba refuses a scene whose emitters all have zero weight; such a state is never rendered.
-        if not uniform and flux.sum() == 0 and amb == 0:
+        if not uniform and flux.sum() == 0 and amb == 0 and not self._meshes.merged:
             params["lum_0.emitter.sampling_weight"] = 1.0
         params.update()
         self._state["vis"] = state
