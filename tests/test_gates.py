@@ -276,3 +276,37 @@ def test_detection_cap_is_a_note(paper_scene, rig_frame, monkeypatch):
     assert any("work cap reached: 3 window(s), 2 candidate region(s)" in n for n in res.notes), res.notes
     monkeypatch.setattr(loc, "detect_leds", real)
     assert not any("work cap" in n for n in v.locate_detailed(rig_frame[1].codes, paper_scene).notes)
+
+
+@pytest.mark.parametrize("method", ["pnp", "exact"])
+def test_position_sigma_matches_the_scatter_of_noisy_fixes(office, method):
+    """position_sigma_m against Monte Carlo: fixes from centres with 1 px Gaussian noise scatter
+    by the stated standard deviations (to 20 %: 300 draws give ~4 % sampling error on a sigma)."""
+    from vlp_sim.vlp.gates import position_sigma_m
+
+    pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0, 2.0, -3.0)
+    leds = office.leds[:5]
+    P = np.array([led.position_m for led in leds])
+    uv = office.camera.project(P, pose)
+    lmap = {led.id: led.position_m for led in leds}
+    g = (2.0, -3.0) if method == "exact" else None
+    rng = np.random.default_rng(11)
+    pos = []
+    for _ in range(300):
+        noisy = uv + rng.normal(0.0, 1.0, uv.shape)
+        fix = v.solve_pose([(led.id, tuple(p)) for led, p in zip(leds, noisy)], lmap, office.camera,
+                           method=method, gravity=g)
+        assert fix.ok
+        pos.append(fix.position_m)
+    scatter = np.std(np.array(pos), axis=0)
+    sig = position_sigma_m(pose, P, np.ones(len(P)), office.camera, free_tilt=method == "pnp")
+    assert sig is not None and all(s > 0 for s in sig)
+    np.testing.assert_allclose(scatter, sig, rtol=0.2)
+
+
+def test_position_sigma_is_none_for_a_degenerate_geometry(office):
+    from vlp_sim.vlp.gates import position_sigma_m
+
+    pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0)
+    P = np.array([office.leds[0].position_m] * 3)  # one point thrice: the pose is not fixed
+    assert position_sigma_m(pose, P, np.ones(3), office.camera, free_tilt=True) is None

@@ -27,7 +27,7 @@ LUX = REAL / "luxapose"
 #: The keys of `vlp-sim locate`'s JSON, the same for a render (tests/test_decoder.py) and a photo.
 LOCATE_KEYS = {"status", "position_m", "yaw_deg", "roll_deg", "pitch_deg", "residual_px", "leds_used", "method",
                "reason", "ambiguous", "alternatives", "leds_detected", "leds_identified", "id_method", "leds",
-               "time_s", "time_stages_s", "notes", "leds_dropped", "checks"}
+               "time_s", "time_stages_s", "notes", "leds_dropped", "checks", "position_sigma_m"}
 
 
 @pytest.fixture(scope="module")

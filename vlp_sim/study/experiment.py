@@ -196,7 +196,7 @@ def _experiment_model(root: Section, base: DatasetConfig) -> str:
 FIX_COLUMNS = ["scenario", "frame", "pose_index", "grid_ix", "grid_iy", "grid_iz", "repeat", "true_x_m", "true_y_m",
                "true_z_m", "true_yaw_deg", "true_roll_deg", "true_pitch_deg", "solver", "status", "reason",
                "x_m", "y_m", "z_m", "yaw_deg", "error_3d_m", "error_2d_m", "error_z_m", "yaw_error_deg",
-               "residual_px", "n_detected", "n_in_view", "n_used", "n_dropped", "true_ids", "ids_used", "ids_correct", "t_detect_s", "t_classify_s",
+               "residual_px", "sigma_3d_m", "n_detected", "n_in_view", "n_used", "n_dropped", "true_ids", "ids_used", "ids_correct", "t_detect_s", "t_classify_s",
                "t_solve_s", "t_fix_s"]
 
 
@@ -300,6 +300,9 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
                             "yaw_deg": fix.yaw_deg, "error_3d_m": float(np.linalg.norm(e)),
                             "error_2d_m": float(np.hypot(e[0], e[1])), "error_z_m": float(e[2]),
                             "yaw_error_deg": abs(_wrap(fix.yaw_deg - truth.yaw_deg)), "residual_px": fix.residual_px})
+                sig = (fix.checks or {}).get("position_sigma_m")
+                if sig is not None:
+                    row["sigma_3d_m"] = float(np.linalg.norm(sig))
             rows.append(row)
     return {"shard": shard, "files": {}, "rows": rows, "variant": backend.active_variant()}
 

@@ -27,7 +27,11 @@
    is tried; the largest subset that passes, then the smallest chi-square,
    is kept, and the fix lists the LEDs it dropped. Where only two of three or
    more identified LEDs agree, the fix is "suspect": any pair fits exactly, so
-   the wrong one cannot be told.
+   the wrong one cannot be told; so is, without gravity, a fix whose kept LEDs
+   fit exactly (three under PnP) while others identified disagree.
+5. **Uncertainty.** Every fix carries ``checks["position_sigma_m"]``: the x, y, z
+   standard deviations (m) that the LEDs' image uncertainty gives
+   (:func:`vlp_sim.vlp.gates.position_sigma_m`).
 """
 from __future__ import annotations
 
@@ -37,7 +41,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .gates import gate_fix, image_sigma_px, pose_parameters
+from .gates import gate_fix, image_sigma_px, level_assumption_m, pose_parameters, position_sigma_m
 from .solver import Fix, solve_pose
 from .solver_batch import solve_exact_batch
 
@@ -139,6 +143,15 @@ def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=No
         fix = replace(fix, status="suspect",
                       reason=f"only {len(used)} of the {len(usable)} identified LEDs agree on a pose: which ID is "
                              "wrong cannot be told")
+    elif (fix.status == "ok" and gravity is None and len(used) < len(usable)
+          and fix.checks.get("passed", True) is None):
+        # The LEDs kept fit exactly (no redundancy) and the others disagree: the kept ones may be
+        # the wrong ones just as well. (With gravity, each kept LED was also within the tight
+        # gravity tolerance of the pair poses: a test that a wrong triple fails.)
+        fix = replace(fix, status="suspect",
+                      reason=f"{len(used)} of the {len(usable)} identified LEDs fit a pose exactly (no redundancy "
+                             f"left to test it) and the other {len(usable) - len(used)} disagree: which IDs are wrong "
+                             "cannot be told")
     if len(placements) > 1 and fix.status != "failed":
         others = [C for C, _ in placements[1:]]
         alts = tuple({"position_m": [float(c) for c in C], "yaw_deg": None, "roll_deg": None, "pitch_deg": None,
@@ -245,6 +258,13 @@ def _solve_gated(px, sigmas, assign, camera, method, gravity, bounds):
                            n_leds_min_test=4)
     checks = dict(info["residual"] or {})
     checks["failed_gates"] = info["failed_gates"]
+    if fix.ok:
+        P = np.array([lmap[k] for k in ids], float)
+        checks["position_sigma_m"] = position_sigma_m(fix.pose, P, sig, camera, p == 6)
+        if p == 4 and gravity is None:
+            # A level solver without gravity: the real tilt is a bias no residual of two LEDs shows.
+            checks["level_assumed"] = True
+            checks["shift_per_deg_tilt_m"] = level_assumption_m(fix.position_m, P)
     gated = replace(gated, leds_used=tuple(lid for _, lid, _ in assign), checks=checks)
     return gated
 

@@ -38,7 +38,8 @@ from scipy.stats import chi2 as _chi2
 from .decoder import DUTY_SE, measured_frequency
 
 __all__ = ["CENTRE_SIGMA_FLOOR_PX", "CENTRE_SIGMA_REL", "MAP_SIGMA_M", "image_sigma_px", "BORDER_SIGMA_FACTOR", "RESIDUAL_QUANTILE",
-           "BELOW_LIGHTS_M", "centre_sigma_px", "pose_parameters", "residual_check", "drive_candidates",
+           "BELOW_LIGHTS_M", "centre_sigma_px", "pose_parameters", "position_sigma_m", "level_assumption_m",
+           "residual_check", "drive_candidates",
            "gate_fix", "gate_batch"]
 
 #: Floor of a detected centre's standard deviation (px): outline fits of sharp
@@ -100,6 +101,55 @@ def pose_parameters(method: str, gravity) -> int:
     gravity is given, using gravity only to choose between its minima), 4 (x, y, z, yaw)
     for the exact and paper solvers (level, or tilted by the given gravity)."""
     return 6 if method == "pnp" else 4
+
+
+def position_sigma_m(pose, points_m, sigmas_px, camera, free_tilt: bool) -> list | None:
+    """Standard deviation (m) of a fix's x, y, z from the image uncertainty of its LEDs.
+
+    The Gauss-Newton covariance ``(J^T W J)^-1`` of the pose parameters, with
+    ``J`` the derivative of the LEDs' projections (u and v of each) with respect
+    to x, y, z, yaw (and roll, pitch when ``free_tilt``: PnP), by central
+    differences, and ``W`` the inverse of each LED's image variance
+    (``sigmas_px``, per axis, map share included). What it does not hold: a
+    wrong ID, a biased centre, and for a level solver without gravity the
+    camera's real tilt (a tilt ``t`` moves the fix by about the distance to the
+    LEDs times ``tan t``; :func:`level_assumption_m` states it).
+
+    Returns
+    -------
+    list of float or None
+        ``[sx, sy, sz]`` (m); None where the geometry does not fix the pose
+        (singular normal matrix) or a point lies behind the camera.
+    """
+    P = np.asarray(points_m, float).reshape(-1, 3)
+    s = np.asarray(sigmas_px, float).reshape(-1)
+    base = [*pose.position_m, pose.yaw_rad, pose.roll_rad, pose.pitch_rad]
+    n_par = 6 if free_tilt else 4
+    steps = [1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5]
+    J = np.empty((2 * len(P), n_par))
+    for j in range(n_par):
+        cols = []
+        for sign in (1.0, -1.0):
+            q = list(base)
+            q[j] += sign * steps[j]
+            pz = type(pose)(np.array(q[:3]), q[3], q[4], q[5])
+            if np.any(camera.to_camera(P, pz)[:, 2] <= 0):
+                return None
+            cols.append(camera.project(P, pz).reshape(-1))
+        J[:, j] = (cols[0] - cols[1]) / (2 * steps[j])
+    w = np.repeat(1.0 / s ** 2, 2)
+    N = J.T @ (J * w[:, None])
+    if not np.all(np.isfinite(N)) or np.linalg.cond(N) > 1e12:
+        return None
+    cov = np.linalg.inv(N)
+    return [float(math.sqrt(max(cov[i, i], 0.0))) for i in range(3)]
+
+
+def level_assumption_m(position_m, points_m, tilt_deg: float = 1.0) -> float:
+    """How far (m) an unknown tilt of ``tilt_deg`` moves a level fix: the mean
+    distance from the camera to its LEDs times ``tan(tilt_deg)``."""
+    d = np.linalg.norm(np.asarray(points_m, float).reshape(-1, 3) - np.asarray(position_m, float), axis=1)
+    return float(np.mean(d) * math.tan(math.radians(tilt_deg)))
 
 
 def residual_check(per_led_px, sigmas_px, n_params: int) -> dict:

@@ -123,7 +123,12 @@ class Fix:
         ``center_px``, ``led_id`` (the ID it was given, or None), ``reason``.
     checks : dict
         The gates' numbers (``chi2``, ``dof``, ``chi2_bound``,
-        ``residual_bound_px``, ``failed_gates``); empty when not gated.
+        ``residual_bound_px``, ``failed_gates``) and, for a fix of the
+        consensus, ``position_sigma_m`` (x, y, z standard deviations (m) from
+        the LEDs' image uncertainty, :func:`vlp_sim.vlp.gates.position_sigma_m`;
+        also in ``to_dict()["position_sigma_m"]``) and, for a level solver
+        without gravity, ``level_assumed`` and ``shift_per_deg_tilt_m`` (what
+        each degree of unknown tilt moves the fix, m); empty when not gated.
     """
 
     status: str
@@ -199,6 +204,7 @@ class Fix:
             "ambiguous": bool(self.ambiguous),
             "alternatives": [dict(a) for a in self.alternatives],
             "leds_dropped": [dict(d) for d in self.dropped],
+            "position_sigma_m": (self.checks or {}).get("position_sigma_m"),
             "checks": dict(self.checks),
         }
 
