@@ -342,7 +342,11 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     """
 
     r0, r1, c0, c1 = box
-    native = frame.crop_grey(r0, r1, c0, c1, native=True) if roll_rows else frame.crop_grey(c0, c1, r0, r1, native=True).T
+    native = frame.crop_grey(r0, r1, c0, c1, native=True) if roll_rows else frame.crop_grey(c0, c1, r0, r1, native=True)
+    if not roll_rows:
+        # One contiguous transposed copy (OpenCV's is the fastest), shared by the float
+        # window and the integral below.
+        native = cv2.transpose(np.ascontiguousarray(native))
     if native.shape[0] < 2 or native.shape[1] < 3:
         return []
     peak = float(cv2.minMaxLoc(native)[1]) if native.flags.c_contiguous or roll_rows else float(native.max())
