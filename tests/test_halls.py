@@ -238,3 +238,28 @@ def test_merged_luminaire_mesh_lights_the_room_like_separate_meshes(hall):
     assert (ref_refl > 0).mean() > 0.9
     for sl in (np.s_[:, :], np.s_[:36, :48], np.s_[:36, 48:], np.s_[36:, :48], np.s_[36:, 48:]):
         assert merged_refl[sl].mean() == pytest.approx(ref_refl[sl].mean(), rel=0.05)  # seed-to-seed spread ~2 %
+
+
+def test_panels_are_never_reported_by_a_stripe_fragment(hall):
+    """Rectangular panels next to round luminaires, 1024 x 768: every detection lies on a
+    luminaire's labelled centre (a circle fitted to one stripe of a panel landed up to half the
+    panel away, 6-29 px, and moved PnP fixes by up to 62 cm)."""
+    import warnings
+
+    # The hall experiment's camera and its frame 512 (seed 12), where it happened.
+    cam = hall.camera.replace(width=1024, height=768, fx=750.0, fy=750.0, cx=511.5, cy=383.5)
+    scene = hall.replace(camera=cam)
+    fr = v.FrameRenderer(scene)
+    pose = v.Pose.from_degrees(7.80856, -0.85631, 0.54103, 359.66575, -4.52254, 1.01692)
+    f = fr.frame(fr.bases(pose, seed=3), seed=3)
+    labs = [lab for lab in f.labels["leds"] if lab["visible"] and lab["pixel"] is not None]
+    shapes = {hall.leds[lab["slot"]].luminaire.shape for lab in labs if lab["fully_visible"]}
+    assert shapes == {"disc", "rectangle"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        obs = v.detect_leds(f.codes)
+    assert len(obs) >= 6
+    # (An outline cut by the border is fitted on its visible rim: not what this checks.)
+    for o in (o for o in obs if not o.touches_border):
+        d = min(math.hypot(lab["pixel"][0] - o.center_px[0], lab["pixel"][1] - o.center_px[1]) for lab in labs)
+        assert d < 3.0, (o.center_px, d, o.method)

@@ -29,6 +29,7 @@ stripes.
 """
 from __future__ import annotations
 
+import itertools
 import math
 
 import cv2
@@ -44,6 +45,10 @@ __all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "wi
 
 NON_BEACON_MAX = 0.45    # confidence cap of a steady (unmodulated) light
 ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its envelope only
+#: A sharp disc inside a luminaire's envelope stands for it only when their centres agree to
+#: this fraction of the luminaire's radius (or 3 px): a circle fitted to the bands of a
+#: rectangular panel (or to one of its stripes) lands up to half the panel away.
+DISC_LUMINAIRE_AGREE = 0.1
 BIG_WINDOW = 384         # px: candidate regions larger than this either way ...
 BIG_AREA = 1_000_000     # ... and than this (px^2) are reduced to their compact cores
 _PEEL_FRACTION = 0.2     # light left outside the discs, as a fraction of their level, that needs a look
@@ -395,11 +400,19 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         good = [i for i in inside if discs[i]["quality"] >= 0.3
                 or (lum_cut and discs[i]["touch"] and discs[i]["rim_quality"] >= 0.5)]
         used.update(inside)
-        if len(good) >= 2:
+        apart = all(math.hypot(discs[i]["c"] - discs[j]["c"], discs[i]["r_"] - discs[j]["r_"])
+                    >= 0.8 * (discs[i]["radius"] + discs[j]["radius"]) for i, j in itertools.combinations(good, 2))
+        if len(good) >= 2 and apart:
             # Two LEDs close together along the rolling axis, joined by the stripe fill.
             out.extend(discs[i] for i in good)
+        elif len(good) >= 2:
+            # Overlapping "discs": circles fitted to the stripes of one luminaire that is no
+            # disc (a rectangular panel); the envelope has its outline.
+            out.append(_from_luminaire(lum, r0, c0, shape_rf))
         elif len(good) == 1 and 0.6 <= discs[good[0]]["radius"] / max(lum["radius"], 1e-9) <= (
-                math.inf if discs[good[0]]["touch"] else 1.6):
+                math.inf if discs[good[0]]["touch"] else 1.6) and (
+                discs[good[0]]["touch"] or math.hypot(discs[good[0]]["c"] - lc, discs[good[0]]["r_"] - lr)
+                <= max(3.0, DISC_LUMINAIRE_AGREE * lum["radius"])):
             # (At the image border the envelope sees only the visible part.)
             m = discs[good[0]]
             fit = lum["fit"]
