@@ -263,3 +263,10 @@ def test_panels_are_never_reported_by_a_stripe_fragment(hall):
     for o in (o for o in obs if not o.touches_border):
         d = min(math.hypot(lab["pixel"][0] - o.center_px[0], lab["pixel"][1] - o.center_px[1]) for lab in labs)
         assert d < 3.0, (o.center_px, d, o.method)
+    # The panels themselves are found (by their envelope: the core's centroid, checked against
+    # the chord midpoints), each once.
+    panels = [lab for lab in labs if lab["fully_visible"] and hall.leds[lab["slot"]].luminaire.shape == "rectangle"]
+    found = [lab for lab in panels
+             if sum(math.hypot(lab["pixel"][0] - o.center_px[0], lab["pixel"][1] - o.center_px[1]) < 3.0
+                    for o in obs) == 1]
+    assert len(panels) >= 5 and len(found) >= len(panels) - 1, (len(found), len(panels))

@@ -299,6 +299,9 @@ def _from_luminaire(lum, r0, c0, shape_rf):
     # ends) is taken as good to a third of the radius.
     if math.isfinite(lum["outline_rms"]) and lum["n_outline"] >= 6:
         centre_se = max(lum["outline_rms"], 0.1) * math.sqrt(2.0 / lum["n_outline"])
+    elif lum.get("centre_se") is not None:
+        # No ellipse (a panel): the core's centroid, checked against the chord midpoints.
+        centre_se = lum["centre_se"]
     else:
         centre_se = 0.3 * r
     geo = 1.0 / (1.0 + (centre_se / 1.0) ** 2)

@@ -446,8 +446,16 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
         if not (min(s1, s2) >= 0.3 * max(s1, s2) and abs(cx - mx) < max(r_core, 2.0)
                 and abs(cy - my) < max(r_core, 2.0) + (P0 or 0.0) and 0.5 * r_core < math.sqrt(s1 * s2) < 2.0 * r_core + 2.0):
             el = None
+    centre_se = None
     if el is None:
         cx, cy, s1, s2, ang, rms = mx, my, r_core, r_core, 0.0, math.inf
+        if len(pts):
+            centre_se = _symmetric_centre_se(xl[okl & okr] + cb0, yy[okl & okr], xr[okl & okr] + cb0, mx, my)
+            if centre_se is not None:
+                # Along the lines: the core's first and last lines, symmetric about its centroid
+                # unless a cap was lost in a dark stripe.
+                lines_on = np.flatnonzero(rows_on)
+                centre_se = max(centre_se, abs(y0 + 0.5 * (lines_on[0] + lines_on[-1]) - my))
     th = math.radians(ang)
     # Half extents of the rotated ellipse along c (x) and along r (y).
     ext_c = math.hypot(s1 * math.cos(th), s2 * math.sin(th))
@@ -465,10 +473,37 @@ def _luminaire(A, F, core, x0, y0, pk, noise, P0, p_max, edge_valid):
     return {"c": cx, "r_": cy, "a": a, "b": b, "angle": ang, "radius": math.sqrt(a * b), "area": math.pi * a * b,
             "ext_c": ext_c, "ext_r": ext_r, "peak": float(pk), "fit": fit, "beacon": beacon,
             "phase_line": (fit.phase + by0 + r_lo) if fit is not None else math.nan, "stripes": max(n_br, 1),
-            "outline_rms": rms, "n_outline": len(pts), "touch": touch, "coherence": coherence,
+            "outline_rms": rms, "n_outline": len(pts), "centre_se": centre_se, "touch": touch,
+            "coherence": coherence,
             "aspect": aspect_ratio(core),
             "support_box": (bx0 + int(np.argmax(supp.any(axis=0))), by0 + r_lo,
                             bx0 + supp.shape[1] - 1 - int(np.argmax(supp.any(axis=0)[::-1])), by0 + r_hi)}
+
+
+def _symmetric_centre_se(xl, y, xr, mx, my):
+    """Standard error (px) of the core's centroid ``(mx, my)`` as the centre of a luminaire
+    that no ellipse outlines (a rectangular panel, square or turned), or None.
+
+    The chord midpoints of a centrally symmetric outline lie on a straight line through
+    its centre (one line per pair of sides; a panel's chords at half level cross at most
+    two pairs): their linear fit in the line index, at ``my``, must meet ``mx``. The
+    error is the larger of their disagreement and the fit's standard error there, at
+    least 0.1 px (the caller adds the check along the lines); None with fewer than 6
+    lines whose two ends were both found.
+    """
+    if len(y) < 6:
+        return None
+    mid = 0.5 * (xl + xr)
+    A = np.stack([np.ones_like(y), y - my], axis=1)
+    coef, *_ = np.linalg.lstsq(A, mid, rcond=None)
+    res = mid - A @ coef
+    dof = max(len(y) - 2, 1)
+    s2 = float(res @ res) / dof
+    try:
+        se_fit = math.sqrt(s2 * float(np.linalg.inv(A.T @ A)[0, 0]))
+    except np.linalg.LinAlgError:
+        return None
+    return max(abs(float(coef[0]) - mx), se_fit, 0.1)
 
 
 def suppress_glow(items: list[dict]) -> list[dict]:
