@@ -217,6 +217,7 @@ def _score(spec: PhotoSpec, res, radius_px: float, scene) -> tuple[dict, list]:
         "position_m": [float(c) for c in fix.position_m] if posed else None,
         "yaw_deg": fix.yaw_deg, "roll_deg": fix.roll_deg, "pitch_deg": fix.pitch_deg,
         "residual_px": fix.residual_px, "leds_used": list(fix.leds_used), "ambiguous": fix.ambiguous,
+        "position_sigma_m": (fix.checks or {}).get("position_sigma_m") if posed else None,
         "alternatives": [dict(a) for a in fix.alternatives],
         "noted_position_m": {k: list(v) for k, v in spec.camera_range_m.items()}, "in_noted_range": in_range,
         "leds_detected": len(res.detections), "time_s": res.t_total_s,
@@ -348,8 +349,9 @@ def _markdown(cfg: RealPhotosConfig, photos: list, leds: list) -> str:
              "Regenerate: `vlp-sim experiment experiments/real_photos.toml --out results/real_photos` "
              f"(photos from `{ENV_ROOT}` or the config's photo_root; never copied here).", "",
              "| photo | LEDs found / present | IDs right / wrong | spurious (IDed) | freq. error median / max (%) "
-             "| fix | position (m) | roll / pitch / yaw (deg) | residual (px) | in noted range | time (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| fix | position (m) | sigma x / y / z (m) | roll / pitch / yaw (deg) | residual (px) | in noted range "
+             "| time (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in photos:
         pos = "-" if p["position_m"] is None else "(" + ", ".join(f"{c:.2f}" for c in p["position_m"]) + ")"
         ang = ("-" if p["position_m"] is None else
@@ -360,9 +362,10 @@ def _markdown(cfg: RealPhotosConfig, photos: list, leds: list) -> str:
             fix += f": {p['reason']}"
         rng = "-" if p["in_noted_range"] is None else ("yes" if p["in_noted_range"] else "no")
         res = "-" if p["residual_px"] is None else f"{p['residual_px']:.2f}"
+        sig = ("-" if not p.get("position_sigma_m") else " / ".join(f"{c:.2f}" for c in p["position_sigma_m"]))
         lines.append(f"| {p['photo']} | {p['leds_found']} / {p['leds_present']} | {p['ids_right']} / {p['ids_wrong']} "
                      f"| {p['spurious_striped']} ({p['spurious_identified']}) "
-                     f"| {_pct(p['freq_error_median_rel'])} / {_pct(p['freq_error_max_rel'])} | {fix} | {pos} | {ang} "
+                     f"| {_pct(p['freq_error_median_rel'])} / {_pct(p['freq_error_max_rel'])} | {fix} | {pos} | {sig} | {ang} "
                      f"| {res} | {rng} | {p['time_s']:.2f} |")
     lines += ["", "Per LED:", "",
               "| photo | nominal (Hz) | measured (Hz) | error (%) | ID | confidence | status | used | offset (px) |",
@@ -390,8 +393,8 @@ def _csv(rows: list, keys: list) -> bytes:
 
 _PHOTO_KEYS = ["photo", "scene", "leds_present", "leds_found", "ids_right", "ids_wrong", "spurious_striped",
                "spurious_identified", "unmodulated_present", "unmodulated_identified", "freq_error_median_rel",
-               "freq_error_max_rel", "status", "reason", "position_m", "yaw_deg", "roll_deg", "pitch_deg",
-               "residual_px", "ambiguous", "in_noted_range", "leds_detected", "row_time_dev_rel", "row_time_se_rel",
+               "freq_error_max_rel", "status", "reason", "position_m", "position_sigma_m", "yaw_deg", "roll_deg",
+               "pitch_deg", "residual_px", "ambiguous", "in_noted_range", "leds_detected", "row_time_dev_rel", "row_time_se_rel",
                "time_s"]
 _LED_KEYS = ["photo", "truth_hz", "truth_center_px", "found", "offset_px", "frequency_hz", "frequency_error_rel",
              "led_id", "id_hz", "id", "id_confidence", "id_status", "used"]
