@@ -74,10 +74,11 @@ def tree_bytes(d: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def big_config(tmp_path_factory) -> tuple:
-    """16 full-size frames in two shards of eight poses, and the dataset they make."""
+    """32 full-size frames in four shards of eight poses, and the dataset they make (enough that a
+    2-worker run lasts well past the interrupts below on a quiet machine: ~10 s)."""
     d = tmp_path_factory.mktemp("shutdown")
     text = SMOKE.read_text()
-    for old, new in {"frames = 8": "frames = 16", "frames_per_pose = 2": "frames_per_pose = 1",
+    for old, new in {"frames = 8": "frames = 32", "frames_per_pose = 2": "frames_per_pose = 1",
                      "shard_size = 4": "shard_size = 8", "width = 640": "width = 2048",
                      "height = 480": "height = 1536"}.items():
         assert old in text
@@ -160,7 +161,12 @@ def test_ctrl_c_stops_the_pool_at_once_and_resumes(big_config, tmp_path):
     out = tmp_path / "interrupted"
     proc = _start(cfg, out, new_session=True)
     kids = _wait_for_workers(proc)
-    time.sleep(2.0)
+    # Interrupt once the pool is rendering (its first frame is on disk), not after a fixed time:
+    # a quiet machine could finish the whole run in a fixed wait.
+    deadline = time.monotonic() + 120
+    while not any(out.rglob("*.png")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
     kids |= descendants(proc.pid)
     os.killpg(proc.pid, signal.SIGINT)      # what a terminal's Ctrl-C does: the whole foreground group
     t0 = time.monotonic()
