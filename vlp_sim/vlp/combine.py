@@ -379,8 +379,12 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         # Sharp striped discs explain the window's light (renders, clean cameras): the
         # envelope path would find the same LEDs, less precisely.
         return discs
+    refused = budget.refused if budget is not None else 0
     lums = envelope.analyse_window(roi, bg, sigma, floor, p_max=p_max, d_min=d_min, d_max=d_max,
                                     edge_valid=(c0 > 0, c1 < shape_rf[1]), budget=budget)
+    # The work cap stopped the envelope pass: what it did not see may hold luminaires whose
+    # weak "discs" are fragments (a panel's stripes), so only confident discs stand alone.
+    cut_short = budget is not None and budget.refused > refused
     out, used = [], set()
     for lum in lums:
         lc, lr = lum["c"] + c0, lum["r_"] + r0
@@ -430,7 +434,7 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
             out.append(m)
         else:
             out.append(_from_luminaire(lum, r0, c0, shape_rf))
-    out.extend(m for i, m in enumerate(discs) if i not in used)
+    out.extend(m for i, m in enumerate(discs) if i not in used and (not cut_short or m["quality"] >= 0.5))
     for m in out:
         m.setdefault("bg", bg)
         if m.get("method") == "disc" and not m["beacon"] and m["quality"] >= 0.5:
