@@ -95,7 +95,7 @@ __all__ = ["LedObservation", "detect_leds", "work_limit", "WorkBudget", "Detecti
 #: pass): a base (a frame of nine peaked, glowing bulbs needs ~80-100) plus a share
 #: per megapixel (the development photos use up to 419 of their 1838; a 1024 x 768 hall
 #: frame of 15 luminaires 187 of its 199). Measured bound:
-#: no hostile frame costs more than ~70 clean frames at 512 x 384, ~85 at
+#: no hostile frame costs more than ~91 clean frames at 512 x 384, ~84 at
 #: 2048 x 1536 (docs/design.md section 15).
 WORK_UNITS_BASE = 160.0
 WORK_UNITS_PER_MP = 50.0
