@@ -90,10 +90,17 @@ def big_config(tmp_path_factory) -> tuple:
     return cfg, ref
 
 
+def _default_sigint() -> None:
+    # As a command typed at a terminal has it: a test run in the background (``pytest &``,
+    # nohup) ignores SIGINT, and an ignored signal is inherited across exec, so the command
+    # would never see the Ctrl-C below.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(cfg: Path, out: Path, new_session: bool = False) -> subprocess.Popen:
     return subprocess.Popen(VLP + ["dataset", str(cfg), "--out", str(out), "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=new_session,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=_default_sigint)
 
 
 def _wait_for_workers(proc: subprocess.Popen, n: int = 2, timeout_s: float = 120.0) -> set:
