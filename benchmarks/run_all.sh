@@ -14,7 +14,7 @@ run solver         benchmarks/bench_solver.py
 run classification benchmarks/bench_classification.py --model models/paper_rig.json
 run locate         benchmarks/bench_locate.py --json "$out/locate.json"
 run scale          benchmarks/bench_scale.py --json results/scale/scale.json
-# 2000 full-size hall frames through a loopback Dask cluster and one local worker (~25 min on 2 cores).
+# 2000 full-size hall frames through a loopback Dask cluster and one local worker (~8 min on 2 cores).
 echo "== cluster"; "$py" benchmarks/bench_cluster.py --json results/scale/cluster.json --txt results/scale/cluster.txt
 run halls          benchmarks/bench_halls.py --json "$out/halls.json"
 run seams          benchmarks/seam_check.py --json "$out/seams.json"
