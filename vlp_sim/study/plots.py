@@ -168,6 +168,8 @@ def leds_in_view_figure(rows: list, scenarios: list, solvers: list, path: Path) 
         axes[row, 0].legend(fontsize=7)
         axes[row, 1].set_xlabel(what)
         axes[row, 1].set_ylabel("fixes suspect or failed (%)")
+        # A share in percent: from 0, and at least to 1 % so that none at all reads as none.
+        axes[row, 1].set_ylim(0.0, max(1.0, axes[row, 1].get_ylim()[1]))
         axes[row, 1].legend(fontsize=7)
     fig.suptitle("Error percentiles against the number of LEDs")
     _save(fig, path)
