@@ -310,3 +310,40 @@ def test_position_sigma_is_none_for_a_degenerate_geometry(office):
     pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0)
     P = np.array([office.leds[0].position_m] * 3)  # one point thrice: the pose is not fixed
     assert position_sigma_m(pose, P, np.ones(3), office.camera, free_tilt=True) is None
+
+
+def test_two_leds_without_gravity_are_suspect_unless_the_mount_is_level(office, paper_scene):
+    """Two LEDs fit a level pose exactly whatever the real tilt (3 deg here moves the fix by
+    ~10 cm): without gravity that is "suspect" in a scene whose camera is hand-held, "ok" on a
+    rig that holds it level ([camera.pose] level), and "ok" with gravity given."""
+    from vlp_sim.vlp.gates import level_check
+
+    assert paper_scene.camera_level and not office.camera_level
+    rng = np.random.default_rng(2)
+    pose = v.Pose.from_degrees(0.3, -0.2, 1.0, 30.0, 2.0, -2.0)
+    seen = _project(office, pose, office.leds, 0.1, rng)[:2]
+    px = [p for _, p in seen]
+    ids = [[led.id] for led, _ in seen]
+    fix, _ = consensus_fix(px, [0.6] * 2, ids, _positions(office), office.camera, "auto", None,
+                           room_bounds(office), level_known=office.camera_level)
+    assert fix.status == "suspect" and "assumes a level camera" in fix.reason, fix.reason
+    assert fix.checks["level_assumed"] and fix.checks["shift_per_deg_tilt_m"] > 0.01
+    assert np.linalg.norm(fix.position_m - pose.position_m) > 0.02   # the bias it warns of is real
+    fix, _ = consensus_fix(px, [0.6] * 2, ids, _positions(office), office.camera, "auto", None,
+                           room_bounds(office), level_known=True)
+    assert fix.status == "ok", fix.reason
+    fix, _ = consensus_fix(px, [0.6] * 2, ids, _positions(office), office.camera, "auto", (2.0, -2.0),
+                           room_bounds(office), level_known=False)
+    assert fix.status == "ok", fix.reason
+    assert np.linalg.norm(fix.position_m - pose.position_m) < 0.02
+    # Three LEDs test the level through the residual: level_check leaves such fixes alone.
+    f3 = Fix("ok", np.zeros(3), 0.0, 0.0, (1, 2, 3), "exact", checks={"level_assumed": True, "dof": 2})
+    assert level_check(f3, None, False).status == "ok"
+
+
+def test_camera_level_must_be_a_boolean(tmp_path):
+    text = (ROOT / "scenes" / "paper_rig.toml").read_text().replace("level = true", 'level = "yes"')
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    with pytest.raises(VlpSimError, match="level"):
+        v.load_scene(p)

@@ -237,7 +237,11 @@ class RenderSettings:
 
 @dataclass(frozen=True)
 class Scene:
-    """Everything needed to render frames of one rig."""
+    """Everything needed to render frames of one rig.
+
+    ``camera_level`` (``[camera.pose] level``): the mount holds the camera level (a rig),
+    which a level solver may then take as known (:func:`vlp_sim.vlp.gates.level_check`).
+    """
 
     name: str
     room: Room
@@ -253,6 +257,7 @@ class Scene:
     occluders: tuple = ()
     reuse: dict = field(default_factory=dict)
     grids: tuple = ()
+    camera_level: bool = False
 
     @property
     def ambient_radiance(self) -> float:
@@ -874,6 +879,8 @@ def load_scene(path: str | Path) -> Scene:
     pos = ps.vector("position_m", 3, [0.0, 0.0, 0.0])
     pose = Pose.from_degrees(*pos, ps.number("yaw_deg", 0.0), ps.number("roll_deg", 0.0, min=-89, max=89),
                              ps.number("pitch_deg", 0.0, min=-89, max=89))
+    camera_level = ps.boolean("level", False, doc="the camera is held level by its mount (a rig): a fix from "
+                              "two LEDs without gravity may then be ok; otherwise it is suspect (its tilt is untested)")
     ps.finish()
     cs.finish()
 
@@ -961,7 +968,7 @@ def load_scene(path: str | Path) -> Scene:
     root.finish()
     check_scene_parts(camera, leds, sensor, render, ambient.radiance, lambda part, m: ConfigError(path, part, m))
     scene = Scene(name, room, tuple(leds), camera, sensor, render, ambient, pose, codebook, path, tuple(assumed),
-                  occluders, reuse, tuple(grids))
+                  occluders, reuse, tuple(grids), camera_level)
     check_scene(scene, lambda key, m: ConfigError(path, key, m))
     for i, occ in enumerate(occluders):
         if occ.contains(pose.position_m):

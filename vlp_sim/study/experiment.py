@@ -247,7 +247,9 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
         method = "exact" if solver == "exact+imu" else solver
         imu = solver == "exact+imu"
         out = [None] * len(frames)
-        idx = [k for k, f in enumerate(fast) if f]
+        # (Without gravity the batch path is for mounts that hold the camera level: elsewhere the
+        # consensus marks such two-LED fixes suspect, gates.level_check.)
+        idx = [k for k, f in enumerate(fast) if f and (imu or scene.camera_level)]
         t0 = time.perf_counter()
         if idx:
             pairs = [[(h[0], st.dets[j].center_px) for j, h in enumerate(st.hyps) if h]

@@ -41,7 +41,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .gates import gate_fix, image_sigma_px, level_assumption_m, pose_parameters, position_sigma_m
+from .gates import gate_fix, image_sigma_px, level_assumption_m, level_check, pose_parameters, position_sigma_m
 from .solver import Fix, solve_pose
 from .solver_batch import solve_exact_batch
 
@@ -67,7 +67,7 @@ PLACEMENT_SEPARATION_M = 1.0
 
 
 def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=None, bounds=None,
-                  near_xy=None, reuse_m=math.inf, view_m=math.inf, confidences=None) -> tuple:
+                  near_xy=None, reuse_m=math.inf, view_m=math.inf, confidences=None, level_known=False) -> tuple:
     """One gated fix from detections with candidate IDs (see the module notes).
 
     Parameters
@@ -91,6 +91,8 @@ def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=No
         Largest distance (m) between two luminaires seen in one frame.
     confidences : list of float, optional
         Detection confidences (pair hypotheses come from the most confident).
+    level_known : bool
+        The scene's mount holds the camera level (:func:`vlp_sim.vlp.gates.level_check`).
 
     Returns
     -------
@@ -152,6 +154,7 @@ def consensus_fix(px, sigmas, hyps, positions, camera, method="auto", gravity=No
                       reason=f"{len(used)} of the {len(usable)} identified LEDs fit a pose exactly (no redundancy "
                              f"left to test it) and the other {len(usable) - len(used)} disagree: which IDs are wrong "
                              "cannot be told")
+    fix = level_check(fix, gravity, level_known)
     if len(placements) > 1 and fix.status != "failed":
         others = [C for C, _ in placements[1:]]
         alts = tuple({"position_m": [float(c) for c in C], "yaw_deg": None, "roll_deg": None, "pitch_deg": None,

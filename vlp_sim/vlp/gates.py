@@ -38,7 +38,7 @@ from scipy.stats import chi2 as _chi2
 from .decoder import DUTY_SE, measured_frequency
 
 __all__ = ["CENTRE_SIGMA_FLOOR_PX", "CENTRE_SIGMA_REL", "MAP_SIGMA_M", "image_sigma_px", "BORDER_SIGMA_FACTOR", "RESIDUAL_QUANTILE",
-           "BELOW_LIGHTS_M", "centre_sigma_px", "pose_parameters", "position_sigma_m", "level_assumption_m",
+           "BELOW_LIGHTS_M", "centre_sigma_px", "pose_parameters", "position_sigma_m", "level_assumption_m", "level_check",
            "residual_check", "drive_candidates",
            "gate_fix", "gate_batch"]
 
@@ -143,6 +143,29 @@ def position_sigma_m(pose, points_m, sigmas_px, camera, free_tilt: bool) -> list
         return None
     cov = np.linalg.inv(N)
     return [float(math.sqrt(max(cov[i, i], 0.0))) for i in range(3)]
+
+
+def level_check(fix, gravity, level_known: bool):
+    """The fix, "suspect" when it rests on an untested level camera.
+
+    A level solver (exact, paper) without gravity from two LEDs fits them exactly
+    (``dof == 0``): the camera's real tilt moves the fix by about the distance to the
+    LEDs times ``tan(tilt)`` (``checks["shift_per_deg_tilt_m"]`` per degree) and
+    nothing in the image shows it. Unless the scene says its mount holds the camera
+    level (``level_known``, ``[camera.pose] level``), such a fix is suspect. Three or
+    more LEDs test the level through the residual gate.
+    """
+    c = fix.checks or {}
+    if fix.status != "ok" or gravity is not None or level_known or not c.get("level_assumed"):
+        return fix
+    if c.get("dof") is None or c["dof"] > 0:
+        return fix
+    shift = c.get("shift_per_deg_tilt_m")
+    per = f"; each degree of tilt moves it about {100 * shift:.1f} cm" if shift else ""
+    return replace(fix, status="suspect",
+                   reason=f"{len(fix.leds_used)} LEDs without gravity: the fix assumes a level camera, which "
+                          f"nothing in the image tests{per} (give --gravity ROLL,PITCH from an IMU, or 0,0 for a "
+                          "camera known to be level)")
 
 
 def level_assumption_m(position_m, points_m, tilt_deg: float = 1.0) -> float:

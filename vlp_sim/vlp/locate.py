@@ -494,7 +494,7 @@ def solve_stage(stage: IdentifyStage, scene: Scene, cam, method="auto", gravity=
     px = [d.center_px for d in stage.dets]
     sig = [centre_sigma_px(d) for d in stage.dets]
     return consensus_fix(px, sig, stage.hyps, g["positions"], cam, method, gravity, g["bounds"], near_xy,
-                         g["reuse"], g["view"], [d.confidence for d in stage.dets])
+                         g["reuse"], g["view"], [d.confidence for d in stage.dets], scene.camera_level)
 
 
 def _why_none(decoded) -> str:
