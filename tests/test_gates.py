@@ -13,7 +13,7 @@ import vlp_sim as v
 from vlp_sim.cli import main
 from vlp_sim.errors import VlpSimError
 from vlp_sim.vlp.consensus import consensus_fix
-from vlp_sim.vlp.gates import BELOW_LIGHTS_M, gate_fix, gate_batch, residual_check
+from vlp_sim.vlp.gates import BELOW_LIGHTS_M, LEVEL_TILT_SIGMA_DEG, gate_fix, gate_batch, residual_check
 from vlp_sim.vlp.locate import room_bounds
 from vlp_sim.vlp.solver import Fix
 
@@ -332,6 +332,13 @@ def test_two_leds_without_gravity_are_suspect_unless_the_mount_is_level(office, 
     fix, _ = consensus_fix(px, [0.6] * 2, ids, _positions(office), office.camera, "auto", None,
                            room_bounds(office), level_known=True)
     assert fix.status == "ok", fix.reason
+    # Its sigma holds the level's own degree of doubt, sideways: the 2 x 2 deg tilt's error is
+    # within about 3 of them.
+    shift = fix.checks["shift_per_deg_tilt_m"]
+    sx, sy, sz = fix.checks["position_sigma_m"]
+    assert min(sx, sy) >= shift * LEVEL_TILT_SIGMA_DEG
+    err = np.abs(fix.position_m - pose.position_m)
+    assert err[0] < 3.5 * sx and err[1] < 3.5 * sy
     fix, _ = consensus_fix(px, [0.6] * 2, ids, _positions(office), office.camera, "auto", (2.0, -2.0),
                            room_bounds(office), level_known=False)
     assert fix.status == "ok", fix.reason

@@ -41,7 +41,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from .gates import gate_fix, image_sigma_px, level_assumption_m, level_check, pose_parameters, position_sigma_m
+from .gates import (LEVEL_TILT_SIGMA_DEG, gate_fix, image_sigma_px, level_assumption_m, level_check,
+                    pose_parameters, position_sigma_m)
 from .solver import Fix, solve_pose
 from .solver_batch import solve_exact_batch
 
@@ -267,7 +268,14 @@ def _solve_gated(px, sigmas, assign, camera, method, gravity, bounds):
         if p == 4 and gravity is None:
             # A level solver without gravity: the real tilt is a bias no residual of two LEDs shows.
             checks["level_assumed"] = True
-            checks["shift_per_deg_tilt_m"] = level_assumption_m(fix.position_m, P)
+            shift = level_assumption_m(fix.position_m, P)
+            checks["shift_per_deg_tilt_m"] = shift
+            sig_xyz = checks["position_sigma_m"]
+            if sig_xyz is not None:
+                # The assumed level is good to LEVEL_TILT_SIGMA_DEG about each axis: it moves the
+                # fix sideways by the distance to the LEDs times the tilt.
+                t = shift * LEVEL_TILT_SIGMA_DEG
+                checks["position_sigma_m"] = [math.hypot(sig_xyz[0], t), math.hypot(sig_xyz[1], t), sig_xyz[2]]
     gated = replace(gated, leds_used=tuple(lid for _, lid, _ in assign), checks=checks)
     return gated
 

@@ -38,7 +38,8 @@ from scipy.stats import chi2 as _chi2
 from .decoder import DUTY_SE, measured_frequency
 
 __all__ = ["CENTRE_SIGMA_FLOOR_PX", "CENTRE_SIGMA_REL", "MAP_SIGMA_M", "image_sigma_px", "BORDER_SIGMA_FACTOR", "RESIDUAL_QUANTILE",
-           "BELOW_LIGHTS_M", "centre_sigma_px", "pose_parameters", "position_sigma_m", "level_assumption_m", "level_check",
+           "BELOW_LIGHTS_M", "LEVEL_TILT_SIGMA_DEG", "centre_sigma_px", "pose_parameters", "position_sigma_m",
+           "level_assumption_m", "level_check",
            "residual_check", "drive_candidates",
            "gate_fix", "gate_batch"]
 
@@ -67,6 +68,11 @@ RESIDUAL_QUANTILE = 0.999
 #: An ambiguous fix (another admissible pose explains the image about as well,
 #: :func:`vlp_sim.solve_pose`) is suspect when that pose lies farther than this (m).
 AMBIGUITY_SUSPECT_M = 0.10
+
+#: How well (deg, about each horizontal axis) a camera assumed level is level: a rig's mount
+#: or a phone held flat by hand to about a degree. A level solver without gravity adds the
+#: sideways shift this tilt causes to its position_sigma_m (:mod:`vlp_sim.vlp.consensus`).
+LEVEL_TILT_SIGMA_DEG = 1.0
 
 #: The camera must lie at least this far (m) below the lowest LED it used.
 BELOW_LIGHTS_M = 0.05
