@@ -109,6 +109,18 @@ def photo_root(path: Path, text_root: str) -> Path:
     return Path(env) if env else (path.parent / text_root)
 
 
+def open_photo_config(path: str | Path, kind: str) -> tuple:
+    """A photo-based config's root section, checked to be of ``kind``, with its ``name``,
+    ``description`` and photo folder (:func:`photo_root`): ``(path, root, name, desc, photos_at)``."""
+    path = Path(path)
+    root = Section(load_toml(path), path)
+    if root.string("kind") != kind:
+        raise root.error("kind", f'expected "{kind}"')
+    name = root.string("name", path.stem)
+    desc = root.string("description", "")
+    return path, root, name, desc, photo_root(path, root.string("photo_root", "."))
+
+
 def load_real_photos(path: str | Path) -> RealPhotosConfig:
     """Load and validate a real-photo config (format in the module notes).
 
@@ -117,13 +129,7 @@ def load_real_photos(path: str | Path) -> RealPhotosConfig:
     ConfigError
         Naming the file and key of the first problem.
     """
-    path = Path(path)
-    root = Section(load_toml(path), path)
-    if root.string("kind") != "real_photos":
-        raise root.error("kind", 'expected "real_photos"')
-    name = root.string("name", path.stem)
-    desc = root.string("description", "")
-    photos_at = photo_root(path, root.string("photo_root", "."))
+    path, root, name, desc, photos_at = open_photo_config(path, "real_photos")
     radius = root.number("match_radius_px", 30.0, min=1.0, max=1000.0)
     model = root.string("model", None)
     tol = root.number("tolerance", DEFAULT_TOLERANCE, min=0.0, min_exclusive=True, max=0.5, max_exclusive=True)

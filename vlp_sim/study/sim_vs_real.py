@@ -43,13 +43,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import Section, file_kind, load_toml
+from ..config import file_kind
 from ..errors import VlpSimError
 from ..io import atomic_write_bytes, json_bytes, photo_iso, read_image
 from ..sim.frame import FrameRenderer
 from ..sim.scene import load_scene
 from . import led_look as L
-from .real_photos import ENV_ROOT, photo_root
+from .real_photos import ENV_ROOT, open_photo_config
 
 __all__ = ["SimVsRealConfig", "load_sim_vs_real", "is_sim_vs_real_config", "run_sim_vs_real", "compare",
            "phase_of", "ENV_ROOT"]
@@ -83,13 +83,7 @@ def load_sim_vs_real(path: str | Path) -> SimVsRealConfig:
     ConfigError
         Naming the file and key of the first problem.
     """
-    path = Path(path)
-    root = Section(load_toml(path), path)
-    if root.string("kind") != "sim_vs_real":
-        raise root.error("kind", 'expected "sim_vs_real"')
-    name = root.string("name", path.stem)
-    desc = root.string("description", "")
-    photos_at = photo_root(path, root.string("photo_root", "."))
+    path, root, name, desc, photos_at = open_photo_config(path, "sim_vs_real")
     tol = root.number("tolerance", 0.15, min=0.0, min_exclusive=True, max=10.0)
     seed = root.integer("seed", 0, min=0, max=2 ** 63 - 1)
     ref_iso = root.number("reference_iso", None, min=1.0, max=1e6)
