@@ -107,8 +107,9 @@ class Renderer:
         params = self._params["vis"]
         if self._meshes.merged:
             _assign(params, "lums.vertex_positions", merged_arrays(self._meshes)[0])
-        for k in moved if not self._meshes.merged else ():
-            _assign(params, f"lum_{k}.vertex_positions", self._meshes.meshes[k][0])
+        else:
+            for k in moved:
+                _assign(params, f"lum_{k}.vertex_positions", self._meshes.meshes[k][0])
         params.update()
         self._state = {"vis": None, "hid": None}
 
@@ -134,11 +135,12 @@ class Renderer:
             rad = np.repeat((power * np.array(self.emitter_radiance)).astype(np.float32).reshape(1, -1, 1), 2, axis=0)
             params["lums.emitter.radiance.data"] = type(params["lums.emitter.radiance.data"])(rad)
             params["lums.emitter.sampling_weight"] = 1.0 if uniform or flux.sum() == 0 else float(flux.sum())
-        for k in range(len(power)) if not self._meshes.merged else ():
-            if old is not None and old[k] == power[k]:
-                continue
-            params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
-            params[f"lum_{k}.emitter.sampling_weight"] = 1.0 if uniform else float(flux[k])
+        else:
+            for k in range(len(power)):
+                if old is not None and old[k] == power[k]:
+                    continue
+                params[f"lum_{k}.emitter.radiance.value"] = float(self.emitter_radiance[k] * power[k])
+                params[f"lum_{k}.emitter.sampling_weight"] = 1.0 if uniform else float(flux[k])
         amb = 0.0
         if self.scene.ambient_radiance > 0:
             r = self.scene.room
