@@ -259,11 +259,12 @@ DESCRIPTIONS = {
     ("_parse_sensor", "row_time_s"): ("time between the starts of two readout lines", "s"),
     ("_parse_sensor", "rolling_axis"): ("what a native readout line is", None),
     # -- real-photo configs ---------------------------------------------------------------
-    ("load_real_photos", "kind"): ("`\"real_photos\"`", None),
-    ("load_real_photos", "name"): ("report name (default: the file's name without .toml)", None),
-    ("load_real_photos", "description"): ("free text", None),
-    ("load_real_photos", "photo_root"): ("folder the photos' paths start from (relative to this file); "
-                                         "$VLP_SIM_REALDATA replaces it when set", None),
+    # open_photo_config reads the root keys that real-photo and sim-vs-real configs share
+    ("open_photo_config", "kind"): ("`\"real_photos\"` or `\"sim_vs_real\"`: what the file is", None),
+    ("open_photo_config", "name"): ("report name (default: the file's name without .toml)", None),
+    ("open_photo_config", "description"): ("free text", None),
+    ("open_photo_config", "photo_root"): ("folder the photos' paths start from (relative to this file); "
+                                          "$VLP_SIM_REALDATA replaces it when set", None),
     ("load_real_photos", "match_radius_px"): ("a truth LED is found by a striped detection within this distance "
                                               "(or the detection's radius)", "px"),
     ("load_real_photos", "model"): ("LED-ID: `\"frequency\"` (decoder) or a model; unset: as `vlp-sim locate`",
@@ -281,10 +282,6 @@ DESCRIPTIONS = {
     ("load_real_photos", "y"): ("noted camera y [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "z"): ("noted camera z [low, high]", "m", "unset (not noted)"),
     ("load_real_photos", "note"): ("free text", None),
-    ("load_sim_vs_real", "kind"): ("`\"sim_vs_real\"`", None), ("load_sim_vs_real", "description"): ("free text", None),
-    ("load_sim_vs_real", "name"): ("report name (default: the file's name without .toml)", None),
-    ("load_sim_vs_real", "photo_root"): ("folder the photos' paths start from (relative to this file); "
-                                         "$VLP_SIM_REALDATA replaces it when set", None),
     ("load_sim_vs_real", "tolerance"): ("a quantity passes when the render's median is within this share of the "
                                         "photos'", ""),
     ("load_sim_vs_real", "seed"): ("seed of the renders' noise", ""),
