@@ -46,6 +46,9 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/python -m pip install -q -e ".[test,dask]" >&2
   echo "$want" > "$stamp"
 fi
+# Numba compiles the detector's kernels once per install (tens of seconds on a slow
+# machine, then cached): do it here rather than in the first command that detects.
+.venv/bin/python -c "from vlp_sim.vlp.detection import compile_kernels; compile_kernels()" >&2
 
 case "$task" in
   main)

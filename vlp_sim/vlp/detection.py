@@ -87,7 +87,7 @@ from . import combine, envelope
 from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
 from .disc import MAX_DARK_GAP
 
-__all__ = ["LedObservation", "detect_leds", "work_limit", "WorkBudget", "DetectionCapWarning", "FEATURES_PAPER",
+__all__ = ["LedObservation", "detect_leds", "compile_kernels", "work_limit", "WorkBudget", "DetectionCapWarning", "FEATURES_PAPER",
            "FEATURES_EXTENDED", "WORK_UNITS_BASE", "WORK_UNITS_PER_MP"]
 
 #: Work allowed for one frame (:func:`work_limit`), in the units of
@@ -295,6 +295,25 @@ def _noise_threshold(s, full, peak):
 
 
 # ------------------------------------------------------------------------- public
+
+
+def compile_kernels() -> None:
+    """Compile (or load from Numba's cache) every kernel the detector calls.
+
+    :mod:`vlp_sim.vlp.kernels` compiles on first use, once per install and argument
+    type; ``bootstrap.sh`` calls this so that no later command pays it. It runs
+    :func:`detect_leds` on small synthetic frames (a striped disc and a striped
+    ellipse; 8-bit, 16-bit and float; both readout directions). Returns nothing.
+    """
+    yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
+    stripes = (np.arange(240) // 6) % 2 == 0
+    disc = ((xx - 90) ** 2 + (yy - 120) ** 2 < 40 ** 2)
+    ellipse = (((xx - 230) / 45) ** 2 + ((yy - 110) / 30) ** 2 < 1)
+    img = (10 + 200 * ((disc | ellipse) & stripes[:, None])).astype(np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for frame in (img, img.astype(np.uint16) * 16, img.astype(np.float32) / 255, np.ascontiguousarray(img.T)):
+            detect_leds(frame)
 
 
 def work_limit(height: int, width: int) -> float:

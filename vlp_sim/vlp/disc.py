@@ -19,11 +19,12 @@ import math
 import cv2
 import numpy as np
 
+from . import kernels
+
 __all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
-_STEPS = np.arange(_WALK + 1)
 _BLURRED = 2.2       # rim width (px) above which the image counts as optically blurred
 _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fraction of the first's level
 #: Most bright bands of one window the sharp-disc path looks at: an LED 2000 px across
@@ -153,7 +154,7 @@ def _kasa(m):
         one (which is ~2 r times the geometric distance near the circle); r = nan
         when the points do not fix a circle.
     """
-    n, sx, sy, sxx, syy, sxy, szx, szy, sz, szz = (float(v) for v in m)
+    n, sx, sy, sxx, syy, sxy, szx, szy, sz, szz = m
     if n < 3:
         return math.nan, math.nan, math.nan, math.inf
     # Normal equations of z = 2a x + 2b y + c.
@@ -174,35 +175,28 @@ class _Bands:
 
     Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px), ``touch``
     (reaches the image border) and ``mom[k]`` (Kasa moments of its valid edge
-    points). Per edge point (two per line, left then right): ``px``, ``py`` (px),
+    points); ``n`` bands kept of ``n_all`` found. Per edge point (two per line, left then right): ``px``, ``py`` (px),
     ``ok``, ``slope`` (rim steepness, fraction of the line level per px), ``amp`` (line
     level above background) and ``band``.
     """
 
-    __slots__ = ("top", "bottom", "left", "right", "touch", "mom", "px", "py", "ok", "slope", "amp", "band", "n")
+    __slots__ = ("top", "bottom", "left", "right", "touch", "mom", "px", "py", "ok", "slope", "amp", "band", "n",
+                 "n_all", "ends", "mom_arr")
 
 
 def _line_runs(binary):
-    """Bright runs line by line: (rows, labels, first, last, pixels) arrays, one entry per
-    (component, line), sorted by component then line; None when nothing is set, or when
-    there are more than :data:`MAX_BANDS` components (texture, not LEDs).
+    """Bright runs line by line and the number of set pixels: a (5, M) array of rows
+    (line, label, first, last, pixels), one column per (component, line), sorted by
+    component then line; None when nothing is set, or when there are more than
+    :data:`MAX_BANDS` components (texture, not LEDs).
 
     Components are ``cv2.connectedComponents`` labels (8-connectivity); a run spans a
-    component's first to last pixel on the line.
+    component's first to last pixel on the line (:func:`vlp_sim.vlp.kernels.line_runs`).
     """
-    H, W = binary.shape
     pts = cv2.findNonZero(binary)
     if pts is None:
         return None
     pts = pts.reshape(-1, 2)
-    xs, ys = pts[:, 0], pts[:, 1]
-    # Pixel runs (consecutive pixels of a line), then their components: a line holds
-    # one run per component, except where noise breaks a band's edge (exposure ramps).
-    brk = np.flatnonzero((xs[1:] - xs[:-1] != 1) | (ys[1:] != ys[:-1])) + 1
-    starts = np.concatenate(([0], brk))
-    ends = np.concatenate((brk, [xs.size])) - 1
-    ry, rx0, rx1 = ys[starts], xs[starts], xs[ends]
-    rn = ends - starts + 1
     # Components of the set pixels' bounding box only (an LED covers a fraction of
     # its window).
     bx, by, bw, bh = cv2.boundingRect(pts)
@@ -210,22 +204,7 @@ def _line_runs(binary):
                                                       cv2.CV_32S, cv2.CCL_SPAGHETTI)
     if n_lab - 1 > MAX_BANDS:
         return None
-    key = lab.ravel().take((ry - by) * bw + (rx0 - bx)).astype(np.int64) * H + ry
-    d = key[1:] - key[:-1]
-    if d.size and not (d > 0).all():
-        if (d < 0).any():
-            # Components sharing lines: sort by (label, line), keeping the raster
-            # order within each (one LED per line needs no sort).
-            order = np.argsort(key, kind="stable")
-            key, rx0, rx1, rn = key[order], rx0[order], rx1[order], rn[order]
-            d = key[1:] - key[:-1]
-        # Several runs of one component on a line: first to last pixel, all pixels.
-        g = np.concatenate(([0], np.flatnonzero(d) + 1))
-        key = key[g]
-        rx0 = np.minimum.reduceat(rx0, g)
-        rx1 = np.maximum.reduceat(rx1, g)
-        rn = np.add.reduceat(rn, g)
-    return key % H, key // H, rx0.astype(np.intp), rx1.astype(np.intp), rn
+    return kernels.line_runs(pts[:, 0], pts[:, 1], lab.ravel(), bx, by, bw, binary.shape[0]), pts.shape[0]
 
 
 def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
@@ -235,7 +214,7 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
     ----------
     roi : (h, w) float32
         The window (rolling frame).
-    S : (h + 1, w + 1) float64
+    S : (h + 1, w + 1) int32 or float64
         ``cv2.integral`` of ``roi`` (line sums are differences of it).
     bg : float
         Background level of the window.
@@ -252,112 +231,29 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
     Returns
     -------
     _Bands or None
+        None when no band is left after specks (fewer than 3 pixels or 2 columns) and
+        bands that cannot be part of a disc (filling under 40 % of their box, or
+        larger than ``d_max``: texture and lit surfaces, left to the envelope path)
+        are dropped. Each line's ends are where it first falls under its own half
+        level, walking up to :data:`_WALK` pixels out from the run (short or blurred
+        lines sit below the band threshold); see :func:`vlp_sim.vlp.kernels.bands`.
     """
-    H, W = roi.shape
     rows, labs, jl, jr, cnt = runs
-    n = rows.size
-    chg = np.empty(n, bool)
-    chg[0] = True
-    np.not_equal(labs[1:], labs[:-1], out=chg[1:])
-    lb = np.flatnonzero(chg)
-    le = np.empty_like(lb)
-    le[:-1] = lb[1:] - 1
-    le[-1] = n - 1
-    # Drop specks (noise, hot pixels): fewer than 3 pixels or 2 columns. A band of a
-    # disc (one bright stripe across it, or the whole disc) also fills at least 40 %
-    # of its box and is no larger than the largest disc: texture and lit surfaces are
-    # left to the envelope path. (Few bands: plain Python.)
-    lo_l = np.minimum.reduceat(jl, lb).tolist()
-    hi_l = np.maximum.reduceat(jr, lb).tolist()
-    top_l, bot_l = rows[lb].tolist(), rows[le].tolist()
-    good = [a >= 3 and h > lo and a >= 0.4 * (h - lo + 1) * (b - t + 1) and h - lo + 1 <= d_max + 4
-            and b - t + 1 <= d_max + 4
-            for a, lo, h, t, b in zip(np.add.reduceat(cnt, lb).tolist(), lo_l, hi_l, top_l, bot_l)]
-    if not all(good):
-        keep = np.repeat(np.array(good), le - lb + 1)
-        rows, jl, jr = rows[keep], jl[keep], jr[keep]
-        n = rows.size
-        if n == 0:
-            return None
-        lens = (le - lb + 1)[np.array(good)]
-        le = np.cumsum(lens) - 1
-        lb = le - lens + 1
-        sel = [i for i, g in enumerate(good) if g]
-        lo_l, hi_l = [lo_l[i] for i in sel], [hi_l[i] for i in sel]
-        top_l, bot_l = [top_l[i] for i in sel], [bot_l[i] for i in sel]
-    n_int = jr - jl - 1
-    # Line level: mean of the chord interior (the end pixels are only partly covered).
-    a_, e_ = np.minimum(jl + 1, W), np.maximum(jr, 1)
-    Sf, i0 = S.ravel(), rows * (W + 1)
-    i1 = i0 + (W + 1)
-    lev = (Sf.take(i1 + e_) - Sf.take(i1 + a_) - Sf.take(i0 + e_) + Sf.take(i0 + a_)) / np.maximum(n_int, 1)
-    # Interleaved per line: left end, right end.
-    a2 = np.empty(2 * n)
-    a2[0::2] = lev
-    a2[0::2] -= bg
-    a2[0::2] *= n_int >= 1
-    a2[1::2] = a2[0::2]
-    # Both ends of every line at once, walking outwards to the first pixel under the
-    # line's own half level: short or blurred lines sit below the band threshold, so
-    # it can lie a few pixels out.
-    cols = np.empty((n, 2, _STEPS.size), np.intp)
-    np.subtract(jl[:, None], _STEPS, out=cols[:, 0])
-    np.add(jr[:, None], _STEPS, out=cols[:, 1])
-    cols = cols.reshape(2 * n, -1)
-    cl = np.minimum(np.maximum(cols, 0), W - 1)
-    r2 = np.empty(2 * n, np.intp)
-    r2[0::2] = rows
-    r2[1::2] = rows
-    thr = bg + 0.5 * a2
-    vals = roi.ravel().take(cl + (r2 * W)[:, None])
-    below = vals < thr[:, None]
-    inside = cols == cl
-    below |= ~inside
-    k = np.argmax(below, axis=1)
-    ii = np.arange(2 * n)
-    vo, vi = vals[ii, k], vals[ii, k - 1]
-    co = cols[ii, k]
-    # Valid: a real crossing inside the window (there, ``below`` means under the
-    # line's half level), not at the image border.
-    ok = (k >= 1) & inside[ii, k] & (a2 > 0)
-    if not edge_valid[0]:
-        ok[0::2] &= co[0::2] > 0
-    if not edge_valid[1]:
-        ok[1::2] &= co[1::2] < W - 1
-    den = np.where(ok, vi - vo, 1.0)
-    frac = (thr - vo) / den
-    frac *= ok
-    frac[1::2] *= -1.0   # left ends step back in (+x) from the outside pixel, right ends in -x
-    x = co + frac
+    n_all, extent, ends, ok, band, mom = kernels.bands(
+        roi, S, float(bg), rows, labs, jl, jr, cnt, bool(edge_valid[0]), bool(edge_valid[1]),
+        float(origin[0]), float(origin[1]), float(d_max), _WALK)
+    if extent.shape[1] == 0:
+        return None
     B = _Bands()
-    B.n = lb.size
-    B.px, B.py, B.ok, B.amp = x, r2.astype(float), ok, a2
-    B.slope = den / np.maximum(a2, 1e-12)
-    band_of_line = np.zeros(n, np.intp)
-    band_of_line[lb[1:]] = 1
-    np.cumsum(band_of_line, out=band_of_line)
-    B.band = np.empty(2 * n, np.intp)
-    B.band[0::2] = band_of_line
-    B.band[1::2] = band_of_line
-    B.top, B.bottom, B.left, B.right = top_l, bot_l, lo_l, hi_l
+    B.n, B.n_all = extent.shape[1], n_all
+    B.ends = ends
+    B.px, B.py, B.slope, B.amp = ends
+    B.ok, B.band, B.mom_arr = ok, band, mom
+    B.top, B.bottom, B.left, B.right = extent.tolist()
+    W = roi.shape[1]
     B.touch = [bool((not edge_valid[0] and l_ <= 0) or (not edge_valid[1] and h_ >= W - 1))
-               for l_, h_ in zip(lo_l, hi_l)]
-    # Kasa moments of the valid points, per band, about ``origin``.
-    T = np.empty((10, x.size))
-    w, u, v, z = T[0], T[1], T[2], T[8]
-    np.copyto(w, ok)
-    np.subtract(x, origin[0], out=u)
-    u *= w
-    np.subtract(B.py, origin[1], out=v)
-    v *= w
-    np.multiply(u, u, out=T[3])
-    np.multiply(v, v, out=T[4])
-    np.add(T[3], T[4], out=z)
-    np.multiply(u, v, out=T[5])
-    np.multiply(z, u, out=T[6])
-    np.multiply(z, v, out=T[7])
-    np.multiply(z, z, out=T[9])
-    B.mom = np.add.reduceat(T, 2 * lb, axis=1).T.tolist()
+               for l_, h_ in zip(B.left, B.right)]
+    B.mom = mom.tolist()
     return B
 
 
@@ -438,137 +334,21 @@ def _group_ellipse(B, idx, budget=None):
     return el
 
 
-def _stripe_fit(p: np.ndarray, rows: np.ndarray):
-    """Period, bright width, edge count and the period's standard error from an on-fraction profile.
-
-    Parameters
-    ----------
-    p : array
-        On-fraction per line (bright plateau = 1) on ``rows`` (line indices).
-
-    Returns
-    -------
-    period, width : float
-        Stripe period and bright width at half level (lines); nan when not measurable.
-    n_edges : int
-        Number of half-level crossings inside the disc.
-    period_se : float
-        Standard error of the period (lines) from the residuals of the edge-time fit
-        (``s^2 (X^T X)^-1`` with ``s`` the residual standard deviation, at least 0.01
-        line, or 0.1 line when three edges leave no residual); inf when not fitted.
-    rise : float
-        Line (in ``rows`` units) of a fitted rising edge; nan when not measured.
-    """
-    s = p - 0.5
-    cross = s[:-1] * s[1:] < 0
-    if rows[-1] - rows[0] != rows.size - 1:
-        cross &= rows[1:] - rows[:-1] == 1
-    idx = np.flatnonzero(cross)
-    ne = int(idx.size)
-    if ne < 3:
-        return math.nan, math.nan, ne, math.inf, math.nan
-    s0, s1 = s[idx], s[idx + 1]
-    # A few edges: the normal equations in plain Python.
-    t = (rows[idx] + s0 / (s0 - s1)).tolist()
-    rising = (s1 > 0).tolist()
-    # Index edges by PWM period: rising edge k at a + k P, the falling edge after it
-    # at a + k P + W (a falling edge before the first rising one has k = -1).
-    k, c = [], -1.0
-    for up in rising:
-        c += up
-        k.append(c)
-    fall = [0.0 if up else 1.0 for up in rising]
-    nf = sum(fall)
-    if nf == 0 or nf == ne:
-        km, tm = 0.5 * (ne - 1), sum(t) / ne
-        kc = [i - km for i in range(ne)]
-        skk = sum(v * v for v in kc)
-        P = sum(a * (b - tm) for a, b in zip(kc, t)) / skk
-        ssr = sum((b - tm - P * a) ** 2 for a, b in zip(kc, t))
-        se = max(math.sqrt(ssr / (ne - 2)), 0.01) / math.sqrt(skk)
-        rise = t[0] if rising[0] else math.nan
-        return (P if P > 1.0 else math.nan), math.nan, ne, (se if P > 1.0 else math.inf), rise
-    # Normal equations of t = a + P k + W fall.
-    sk, skk = sum(k), sum(v * v for v in k)
-    skf = sum(a * b for a, b in zip(k, fall))
-    sol = _solve3(float(ne), sk, nf, skk, skf, nf, sum(t), sum(a * b for a, b in zip(k, t)),
-                  sum(a * b for a, b in zip(fall, t)))
-    if sol is None:
-        return math.nan, math.nan, ne, math.inf, math.nan
-    a0, P, Wd = sol
-    ssr = sum((a0 + P * a + Wd * f - b) ** 2 for a, f, b in zip(k, fall, t))
-    if not (P > 1.0 and 0.0 < Wd < P) or math.sqrt(ssr / ne) > max(0.75, 0.1 * P):
-        return math.nan, math.nan, ne, math.inf, math.nan
-    se = math.inf
-    col = _solve3(float(ne), sk, nf, skk, skf, nf, 0.0, 1.0, 0.0)   # column of (X^T X)^-1
-    if col is not None and col[1] > 0:
-        # Edge-time noise from the residuals; with three edges (no residual degrees
-        # of freedom) a prior of 0.1 line, the scatter of half-level crossings of a
-        # sharp, exposure-blurred edge interpolated between lines.
-        s_edge = max(math.sqrt(ssr / (ne - 3)), 0.01) if ne > 3 else 0.1
-        se = s_edge * math.sqrt(col[1])
-    return P, Wd, ne, se, float(a0)
-
-
-def _refine_circle(x, y, cx, cy, r, iters=1):
-    """Geometric Gauss-Newton steps from a Kasa circle.
-
-    Returns
-    -------
-    cx, cy, r, rms, gain : float
-        Circle and rms residual (px); ``gain`` = sqrt(tr of the centre block of
-        (J^T J)^-1): the centre's standard error is ``gain`` times the edge noise.
-        Short arcs (a disc mostly hidden in a dark stripe) have a large gain.
-    """
-    n = float(x.size)
-    gain = math.inf
-    J = np.empty((3, x.size))
-    J[2] = 1.0
-    for it in range(iters + 1):
-        du, dv = x - cx, y - cy
-        d = np.hypot(du, dv)
-        if d.min() < 1e-9:
-            break
-        np.divide(du, d, out=J[0])
-        np.divide(dv, d, out=J[1])
-        res = d - r
-        (a11, a12, sa), (_, a22, sb), _ = (J @ J.T).tolist()
-        if it == iters:
-            c11, c22 = a22 * n - sb * sb, a11 * n - sa * sa
-            det = a11 * c11 + a12 * (sa * sb - a12 * n) + sa * (a12 * sb - sa * a22)
-            if det > 0:
-                gain = math.sqrt(max(c11 + c22, 0.0) / det)
-            return float(cx), float(cy), float(r), math.sqrt(float(res @ res) / n), gain
-        b1, b2, b3 = (J @ res).tolist()
-        step = _solve3(a11, a12, sa, a22, sb, n, b1, b2, b3)
-        if step is None:
-            break
-        cx, cy, r = cx + step[0], cy + step[1], r + step[2]
-    res = np.hypot(x - cx, y - cy) - r
-    return float(cx), float(cy), float(r), math.sqrt(float(res @ res) / n), gain
-
-
 def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
-    if len(idx) == B.n:
-        sel = B.ok     # one LED in the window: all its bands
-    else:
-        lut = np.zeros(B.n, bool)
-        lut[idx] = True
-        sel = B.ok & lut[B.band]
-    x, y = B.px[sel], B.py[sel]
+    xya, mom, med_slope = kernels.group_points(B.ends, B.ok, B.band, B.mom_arr, np.asarray(idx, np.int64))
+    x, y = xya[0], xya[1]
     if x.size < 4:
         return None
     # Rim width (px, ~1.5 for a sharp antialiased disc, ~2.5 sigma under Gaussian
     # optical blur): a reflection or a lit wall ramps over much of its radius.
-    sl = B.slope[sel]
-    edge_w = 1.0 / max(float(np.partition(sl, sl.size // 2)[sl.size // 2]), 1e-6)
+    edge_w = 1.0 / max(med_slope, 1e-6)
     H, W = roi.shape
     top, bottom = min(B.top[i] for i in idx), max(B.bottom[i] for i in idx)
     left, right = min(B.left[i] for i in idx), max(B.right[i] for i in idx)
     widest = max(B.right[i] - B.left[i] + 1 for i in idx)
     span = bottom - top + 1
-    mom = [sum(c) for c in zip(*(B.mom[i] for i in idx))]
+    mom = mom.tolist()
     cx, cy, r, rms = _kasa(mom)
     fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
     if not fitted:
@@ -582,11 +362,11 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             # Optical blur along the rolling axis mixes each line with its neighbours,
             # so lines on a stripe's ramp see the chords of the brighter lines next to
             # them: fit the lines near full level when there are enough of them.
-            amp = B.amp[sel]
+            amp = xya[2]
             strong = amp >= 0.9 * float(amp.max())
             if strong.sum() >= max(8, 0.5 * x.size):
                 x, y, iters = x[strong], y[strong], 2
-        cx, cy, r, rms, gain = _refine_circle(x, y, cx + origin[0], cy + origin[1], r, iters=iters)
+        cx, cy, r, rms, gain = kernels.refine_circle(x, y, cx + origin[0], cy + origin[1], r, iters)
         if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rms) and r > 0):
             return None
     shape = ("circle", cx, cy, r)
@@ -620,40 +400,17 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     # on each line. Near the top and bottom the rim is nearly parallel to the lines
     # and cuts through the pixels, so take the narrower chord of the line's two
     # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
-    prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
     if shape[0] == "circle":
-        # The narrower chord is the one on the border farther from the centre.
-        dy = np.abs(prow - cy)
-        dy += 0.5
-        h = r * r - dy * dy
-        np.sqrt(np.maximum(h, 0.0, out=h), out=h)   # 0 outside the disc: fails n >= 2
-        a = np.ceil((cx - h) + 1.0)
-        e = np.floor((cx + h) - 1.0) + 1.0
+        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = kernels.circle_stripes(
+            S, W, H, cx, cy, r, ext_r, float(bg))
     else:
+        prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
         npr = prow.size
         xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
-        # nan (line outside the disc) propagates through and fails the n >= 2 test.
-        a = np.ceil(np.maximum(xl[:npr], xl[npr:]) + 1.0)
-        e = np.floor(np.minimum(xr[:npr], xr[npr:]) - 1.0) + 1.0
-    a = np.minimum(np.maximum(a, 0.0), W)
-    e = np.minimum(np.maximum(e, 0.0), W)
-    n = e - a
-    valid = n >= 2
-    if valid.all():
-        vr, av, ev, nv = prow, a.astype(np.intp), e.astype(np.intp), n
-    elif not valid.any():
-        return None
-    else:
-        vr, av, ev, nv = prow[valid], a[valid].astype(np.intp), e[valid].astype(np.intp), n[valid]
-    Sf, i0, i1 = S.ravel(), vr * (W + 1), (vr + 1) * (W + 1)
-    lev = (Sf.take(i1 + ev) - Sf.take(i1 + av) - Sf.take(i0 + ev) + Sf.take(i0 + av)) / nv - bg
-    peak = float(lev.max())
-    if peak <= 0:
-        return None
-    hi = lev[lev > 0.5 * peak]
-    plateau = float(np.partition(hi, int(0.8 * (hi.size - 1)))[int(0.8 * (hi.size - 1))])
-    vp = lev / plateau
-    P, Wd, n_edges, P_se, rise = _stripe_fit(vp, vr)
+        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = kernels.chord_stripes(
+            S, W, prow, np.maximum(xl[:npr], xl[npr:]), np.minimum(xr[:npr], xr[npr:]), float(bg))
+    if not ok:
+        return None   # no line inside the disc, or nothing above the background
     # Bright stripes: runs of lines covered by the group's bands (caps included).
     spans = sorted((B.top[i], B.bottom[i]) for i in idx)
     n_bright, end = 0, -10
@@ -661,7 +418,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
         if t0 > end + 1:
             n_bright += 1
         end = max(end, t1)
-    duty = Wd / P if math.isfinite(Wd) else float(np.count_nonzero(vp > 0.5)) / vp.size
+    duty = Wd / P if math.isfinite(Wd) else n_on / lev.size
     if not math.isfinite(P):
         P = 0.0
 
@@ -751,18 +508,19 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             # What is left is light the LEDs throw on walls next to them (up to ~10 %
             # of their level), not another LED.
             break
-        runs = _line_runs(binary)
-        if runs is None:
+        lr = _line_runs(binary)
+        if lr is None:
             break
+        runs, n_px = lr
         free = 1 - binary if free is None else free & (1 - binary)
-        if int(runs[4].sum()) < 3:
+        if n_px < 3:
             clean = False
             continue
         B = _bands(roi, S, bg, runs, edge_valid, origin, d_max)
         if B is None:
             clean = False
             continue
-        if B.n != int(np.count_nonzero(runs[1][1:] != runs[1][:-1])) + 1:
+        if B.n != B.n_all:
             clean = False   # specks dropped: bright pixels no disc will explain
         groups = _group_bands(B, budget=budget)
         if sum(len(g) for g in groups) != B.n:

@@ -60,6 +60,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import kernels
+
 __all__ = ["StripeFit", "measure_stripes", "upper_envelope"]
 
 _TAU = 2.0 * math.pi
@@ -103,14 +105,6 @@ class StripeFit:
     rms: float
 
 
-def _moving_max(p: np.ndarray, size: int) -> np.ndarray:
-    size = max(int(size) | 1, 1)
-    if size <= 1:
-        return p
-    k = np.ones((size, 1), np.uint8)
-    return cv2.dilate(p.reshape(-1, 1), k).ravel()
-
-
 def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     """Upper envelope of a striped profile: interpolation between its bright stripes' tops.
 
@@ -133,6 +127,7 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
     -------
     (n,) float32
     """
+    p = np.ascontiguousarray(p, np.float32)
     return _upper_envelope(p, period, _envelope_prep(p))
 
 
@@ -159,30 +154,9 @@ def _envelope_key(n: int, period: float) -> tuple:
 
 def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
     n = p.size
-    pos, logp, flat = prep
-    bright = p > 0.3 * _moving_max(p, int(period) + 1)
-    U = p
-    for _ in range(2):
-        idx = np.flatnonzero(bright)
-        if idx.size == 0:
-            break
-        # Runs of consecutive bright samples; the knots are each run's samples off
-        # the ramps, or its maximum when it has none (short stripes).
-        new_run = np.empty(idx.size, bool)
-        new_run[0] = True
-        np.not_equal(idx[1:], idx[:-1] + 1, out=new_run[1:])
-        starts = np.flatnonzero(new_run)
-        pv = p[idx]
-        run_of = np.cumsum(new_run) - 1
-        rm = np.maximum.reduceat(pv, starts)[run_of]
-        top = pv >= rm
-        good = flat[idx] & (pv >= 0.5 * rm)
-        has_good = np.maximum.reduceat(good, starts)
-        knots = idx[np.where(has_good[run_of], good, top)]
-        # Geometric interpolation across the dark runs: fall-offs are close to
-        # exponential or Gaussian, straight lines in log.
-        U = np.exp(np.interp(pos, knots, logp[knots])).astype(np.float32)
-        bright = p > 0.5 * U
+    _, logp, flat = prep
+    # Moving maximum over a period (odd length), as cv2.dilate of the profile would.
+    U = kernels.envelope_tops(p, max(int(int(period) + 1) | 1, 1), logp, flat)
     # Smooth over a quarter period: the knots carry the noise of single lines, which
     # would otherwise be divided out of the stripe tops (and out of the residuals).
     k = int(0.25 * period) | 1
