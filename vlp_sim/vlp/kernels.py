@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["line_runs", "bands", "circle_profile", "chord_profile", "refine_circle", "stripe_profile",
-           "circle_stripes", "chord_stripes", "group_points", "envelope_tops"]
+           "circle_stripes", "chord_stripes", "group_points", "envelope_tops", "normalised_profile"]
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -662,3 +662,49 @@ def envelope_tops(p, size, logp, flat):
         for x in range(n):
             bright[x] = p[x] > np.float32(0.5) * U[x]
     return U
+
+
+@njit(**_JIT)
+def normalised_profile(p, U, npx, floor):
+    """Envelope-normalised profile and its weights (:func:`vlp_sim.vlp.stripes.measure_stripes`).
+
+    ``q = p / U`` where ``U > floor``, else 0; weights ``sqrt(n U / (U + 0.1 max U))``
+    (shot noise, flattened above a tenth of the peak), 0 where ``U <= floor``,
+    scaled to a maximum of 1. The arithmetic is float32, as NumPy's on these float32
+    arrays with a Python-float ``floor``.
+
+    Parameters
+    ----------
+    p, U, npx : (n,) float32
+        Profile, its upper envelope and the pixels per line.
+    floor : float
+        Least envelope level used.
+
+    Returns
+    -------
+    q, wt : (n,) float64
+    """
+    n = p.size
+    f = np.float32(floor)
+    um = U[0]
+    for i in range(1, n):
+        if U[i] > um:
+            um = U[i]
+    c = np.float32(0.1 * np.float64(um))
+    q = np.empty(n)
+    wt = np.empty(n)
+    s = 0.0
+    for i in range(n):
+        if U[i] > f:
+            q[i] = np.float32(p[i] / max(U[i], f))
+            w = np.float32(np.sqrt(np.float32(np.float32(npx[i] * U[i]) / np.float32(U[i] + c))))
+            wt[i] = w
+            if w > s:
+                s = w
+        else:
+            q[i] = 0.0
+            wt[i] = 0.0
+    if s > 0:
+        for i in range(n):
+            wt[i] = wt[i] / s
+    return q, wt

@@ -303,16 +303,10 @@ def measure_stripes(p: np.ndarray, n_pix: np.ndarray | None = None, *, p_min: fl
         return cache[key]
 
     def _normalised(period):
-        U = _upper_envelope(p, period, prep)
-        ok = U > floor
-        q = np.where(ok, p / np.maximum(U, floor), 0.0).astype(np.float64)
-        Um = float(U.max())
         # Shot-noise weights sqrt(n U), flattened above a tenth of the peak: there
         # the timing jitter of the drive and the JPEG error, not photon noise, limit
         # a line's worth.
-        wt = np.where(ok, np.sqrt(npx * U / (U + 0.1 * Um)), 0.0).astype(np.float64)
-        s = float(wt.max())
-        return q, (wt / s if s > 0 else wt)
+        return kernels.normalised_profile(p, _upper_envelope(p, period, prep), npx, floor)
 
     # The envelope needs the period: try guesses in steps of 1.6x, each searching the
     # periodogram within its own band, and keep the strongest peak.
