@@ -83,7 +83,7 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
-from . import combine, envelope
+from . import combine, envelope, stripes
 from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
 from .disc import MAX_DARK_GAP
 
@@ -300,20 +300,26 @@ def _noise_threshold(s, full, peak):
 def compile_kernels() -> None:
     """Compile (or load from Numba's cache) every kernel the detector calls.
 
-    :mod:`vlp_sim.vlp.kernels` compiles on first use, once per install and argument
-    type; ``bootstrap.sh`` calls this so that no later command pays it. It runs
+    :mod:`vlp_sim.vlp.disc_kernels` and :mod:`vlp_sim.vlp.profile_kernels` compile on
+    first use, once per install and argument type (tens of seconds on a 2-core
+    machine); ``bootstrap.sh`` calls this so that no later command pays it. It runs
     :func:`detect_leds` on small synthetic frames (a striped disc and a striped
-    ellipse; 8-bit, 16-bit and float; both readout directions). Returns nothing.
+    ellipse; 8-bit, 16-bit and float; both readout directions) and
+    :func:`vlp_sim.vlp.stripes.measure_stripes` on a striped profile. (Numba's
+    ``compile(signature)`` would not do: a later call does not find what it cached.)
+    Returns nothing.
     """
     yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
-    stripes = (np.arange(240) // 6) % 2 == 0
+    bright = (np.arange(240) // 6) % 2 == 0
     disc = ((xx - 90) ** 2 + (yy - 120) ** 2 < 40 ** 2)
     ellipse = (((xx - 230) / 45) ** 2 + ((yy - 110) / 30) ** 2 < 1)
-    img = (10 + 200 * ((disc | ellipse) & stripes[:, None])).astype(np.uint8)
+    img = (10 + 200 * ((disc | ellipse) & bright[:, None])).astype(np.uint8)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for frame in (img, img.astype(np.uint16) * 16, img.astype(np.float32) / 255, np.ascontiguousarray(img.T)):
             detect_leds(frame)
+    lines = np.arange(200)
+    stripes.measure_stripes((100.0 * np.exp(-((lines - 100) / 60.0) ** 2) * ((lines // 7) % 2)).astype(np.float32))
 
 
 def work_limit(height: int, width: int) -> float:

@@ -19,7 +19,9 @@ import math
 import cv2
 import numpy as np
 
-from . import kernels
+from . import disc_kernels as kernels
+from . import profile_kernels
+from .ellipse import ellipse_extent, fit_ellipse
 
 __all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
@@ -38,58 +40,6 @@ ELLIPSE_COST = 0.3
 
 
 # ----------------------------------------------------------------------- geometry
-
-
-def _fit_ellipse(x: np.ndarray, y: np.ndarray):
-    """Direct least-squares ellipse (Fitzgibbon's method in Halir and Flusser's stable form).
-
-    Returns
-    -------
-    (conic, cx, cy, a, b, rms) or None
-        ``conic`` = (A, B, C, D, E, F) of ``A x^2 + B x y + C y^2 + D x + E y + F = 0``
-        in pixel coordinates; centre (px); semi-axes a >= b (px); rms Sampson
-        distance of the points (px).
-    """
-    mx, my = x.mean(), y.mean()
-    s = max(float(np.abs(x - mx).max()), float(np.abs(y - my).max()), 1e-9)
-    xs, ys = (x - mx) / s, (y - my) / s
-    D1 = np.stack([xs * xs, xs * ys, ys * ys], 1)
-    D2 = np.stack([xs, ys, np.ones_like(xs)], 1)
-    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
-    try:
-        T = -np.linalg.solve(S3, S2.T)
-        M = S1 + S2 @ T
-        M = np.array([M[2] / 2, -M[1], M[0] / 2])
-        _, V = np.linalg.eig(M)
-    except np.linalg.LinAlgError:
-        return None
-    V = np.real(V)
-    ok = np.nonzero(4 * V[0] * V[2] - V[1] ** 2 > 0)[0]
-    if ok.size == 0:
-        return None
-    A, B, C = V[:, ok[0]]
-    Dn, En, Fn = T @ V[:, ok[0]]
-    # Undo the normalisation x = mx + s xs.
-    A2, B2, C2 = A / s ** 2, B / s ** 2, C / s ** 2
-    D2_ = Dn / s - 2 * A2 * mx - B2 * my
-    E2_ = En / s - 2 * C2 * my - B2 * mx
-    F2_ = Fn + A2 * mx * mx + B2 * mx * my + C2 * my * my - Dn / s * mx - En / s * my
-    det = 4 * A2 * C2 - B2 * B2
-    if not det > 0:
-        return None
-    cx = (B2 * E2_ - 2 * C2 * D2_) / det
-    cy = (B2 * D2_ - 2 * A2 * E2_) / det
-    F0 = A2 * cx * cx + B2 * cx * cy + C2 * cy * cy + D2_ * cx + E2_ * cy + F2_
-    ev = np.linalg.eigvalsh(np.array([[A2, B2 / 2], [B2 / 2, C2]]))
-    if F0 == 0 or np.any(-F0 / ev <= 0):
-        return None
-    ax = np.sqrt(-F0 / ev)
-    val = A2 * x * x + B2 * x * y + C2 * y * y + D2_ * x + E2_ * y + F2_
-    gx, gy = 2 * A2 * x + B2 * y + D2_, B2 * x + 2 * C2 * y + E2_
-    g = np.maximum(np.sqrt(gx * gx + gy * gy), 1e-12)
-    rms = float(np.sqrt(np.mean((val / g) ** 2)))
-    conic = (A2, B2, C2, D2_, E2_, F2_)
-    return conic, float(cx), float(cy), float(ax.max()), float(ax.min()), rms
 
 
 def _chords(shape, rows: np.ndarray):
@@ -113,75 +63,22 @@ def _chords(shape, rows: np.ndarray):
     return np.minimum(x1, x2), np.maximum(x1, x2)
 
 
-def _ellipse_extent(conic, cx, cy):
-    """Half-widths (px) of an ellipse's bounding box along x and y."""
-    A, B, C, D, E, F = conic
-    F0 = A * cx * cx + B * cx * cy + C * cy * cy + D * cx + E * cy + F
-    det = 4 * A * C - B * B
-    return math.sqrt(max(-4 * C * F0 / det, 0.0)), math.sqrt(max(-4 * A * F0 / det, 0.0))
-
-
 # ------------------------------------------------------------------ band edges
-
-
-def _solve3(a11, a12, a13, a22, a23, a33, b1, b2, b3):
-    """Solve a symmetric 3 x 3 system by Cramer's rule (no numpy call overhead); None if singular."""
-    c11 = a22 * a33 - a23 * a23
-    c12 = a13 * a23 - a12 * a33
-    c13 = a12 * a23 - a13 * a22
-    det = a11 * c11 + a12 * c12 + a13 * c13
-    if not abs(det) > 1e-12 * max(abs(a11 * a22 * a33), 1e-300):
-        return None
-    c22 = a11 * a33 - a13 * a13
-    c23 = a12 * a13 - a11 * a23
-    c33 = a11 * a22 - a12 * a12
-    return ((c11 * b1 + c12 * b2 + c13 * b3) / det, (c12 * b1 + c22 * b2 + c23 * b3) / det,
-            (c13 * b1 + c23 * b2 + c33 * b3) / det)
-
-
-def _kasa(m):
-    """Kasa circle from accumulated moments.
-
-    Parameters
-    ----------
-    m : sequence of 10 floats
-        Sums over points of (1, x, y, xx, yy, xy, zx, zy, z, zz), z = x^2 + y^2.
-
-    Returns
-    -------
-    cx, cy, r, rms : float
-        Circle (px) and the rms geometric residual (px) estimated from the algebraic
-        one (which is ~2 r times the geometric distance near the circle); r = nan
-        when the points do not fix a circle.
-    """
-    n, sx, sy, sxx, syy, sxy, szx, szy, sz, szz = m
-    if n < 3:
-        return math.nan, math.nan, math.nan, math.inf
-    # Normal equations of z = 2a x + 2b y + c.
-    t = _solve3(sxx, sxy, sx, syy, sy, n, szx, szy, sz)
-    if t is None:
-        return math.nan, math.nan, math.nan, math.inf
-    a, b = 0.5 * t[0], 0.5 * t[1]
-    r2 = t[2] + a * a + b * b
-    if not r2 > 0:
-        return math.nan, math.nan, math.nan, math.inf
-    r = math.sqrt(r2)
-    ssr = max(szz - (t[0] * szx + t[1] * szy + t[2] * sz), 0.0)
-    return a, b, r, math.sqrt(ssr / n) / (2 * r)
 
 
 class _Bands:
     """The bright bands of one window (components above half its bright level).
 
-    Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px), ``touch``
-    (reaches the image border) and ``mom[k]`` (Kasa moments of its valid edge
-    points); ``n`` bands kept of ``n_all`` found. Per edge point (two per line, left then right): ``px``, ``py`` (px),
-    ``ok``, ``slope`` (rim steepness, fraction of the line level per px), ``amp`` (line
-    level above background) and ``band``.
+    Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px; lists, and
+    the rows of the (4, n) array ``extent``), ``touch`` (reaches the image border) and
+    ``mom[k]`` (Kasa moments of its valid edge points); ``n`` bands kept of ``n_all``
+    found. Per edge point (two per line, left then right; rows of the (4, 2 L) array
+    ``ends``): ``px``, ``py`` (px), ``slope`` (rim steepness, fraction of the line
+    level per px), ``amp`` (line level above background), and ``ok``, ``band``.
     """
 
-    __slots__ = ("top", "bottom", "left", "right", "touch", "mom", "px", "py", "ok", "slope", "amp", "band", "n",
-                 "n_all", "ends", "mom_arr")
+    __slots__ = ("top", "bottom", "left", "right", "touch", "px", "py", "ok", "slope", "amp", "band", "n",
+                 "n_all", "ends", "mom", "extent")
 
 
 def _line_runs(binary):
@@ -191,7 +88,7 @@ def _line_runs(binary):
     :data:`MAX_BANDS` components (texture, not LEDs).
 
     Components are ``cv2.connectedComponents`` labels (8-connectivity); a run spans a
-    component's first to last pixel on the line (:func:`vlp_sim.vlp.kernels.line_runs`).
+    component's first to last pixel on the line (:func:`vlp_sim.vlp.disc_kernels.line_runs`).
     """
     pts = cv2.findNonZero(binary)
     if pts is None:
@@ -204,7 +101,7 @@ def _line_runs(binary):
                                                       cv2.CV_32S, cv2.CCL_SPAGHETTI)
     if n_lab - 1 > MAX_BANDS:
         return None
-    return kernels.line_runs(pts[:, 0], pts[:, 1], lab.ravel(), bx, by, bw, binary.shape[0]), pts.shape[0]
+    return kernels.line_runs(pts, lab.ravel(), bx, by, bw, binary.shape[0]), pts.shape[0]
 
 
 def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
@@ -236,7 +133,7 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
         larger than ``d_max``: texture and lit surfaces, left to the envelope path)
         are dropped. Each line's ends are where it first falls under its own half
         level, walking up to :data:`_WALK` pixels out from the run (short or blurred
-        lines sit below the band threshold); see :func:`vlp_sim.vlp.kernels.bands`.
+        lines sit below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
     """
     rows, labs, jl, jr, cnt = runs
     n_all, extent, ends, ok, band, mom = kernels.bands(
@@ -246,14 +143,13 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
         return None
     B = _Bands()
     B.n, B.n_all = extent.shape[1], n_all
-    B.ends = ends
+    B.ends, B.extent = ends, extent
     B.px, B.py, B.slope, B.amp = ends
-    B.ok, B.band, B.mom_arr = ok, band, mom
+    B.ok, B.band, B.mom = ok, band, mom
     B.top, B.bottom, B.left, B.right = extent.tolist()
     W = roi.shape[1]
     B.touch = [bool((not edge_valid[0] and l_ <= 0) or (not edge_valid[1] and h_ >= W - 1))
                for l_, h_ in zip(B.left, B.right)]
-    B.mom = mom.tolist()
     return B
 
 
@@ -261,7 +157,8 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
 
 
 def _group_bands(B, max_groups: int = 32, budget=None):
-    """Join the bright bands of each LED (module docstring, step 3).
+    """Join the bright bands of each LED (module docstring, step 3; the rules are
+    :func:`vlp_sim.vlp.disc_kernels.group_bands`'s).
 
     Returns
     -------
@@ -271,72 +168,23 @@ def _group_bands(B, max_groups: int = 32, budget=None):
         tried for a union asks ``budget`` for :data:`ELLIPSE_COST`; refused, the union
         is not made.
     """
-    order = sorted(range(B.n), key=lambda i: (B.top[i], B.left[i]))
-    groups: list[dict] = []
-    for i in order:
-        if len(groups) > max_groups:
-            return []
-        placed = False
-        # Groups reaching furthest down first: the band just above is the likeliest partner.
-        for g in sorted(groups, key=lambda g: -g["bottom"]):
-            if B.right[i] < g["left"] or B.left[i] > g["right"]:
-                continue
-            mom = [a + b for a, b in zip(g["mom"], B.mom[i])]
-            cx, cy, r, rms = _kasa(mom)
-            if not math.isfinite(r):
-                continue
-            # Edge noise is ~0.1 px; a wrong union misses by pixels.
-            tol = max(0.5, 0.012 * r, 2.5 * g["rms"])
-            half_w = r
-            if rms > tol:
-                # A tilted camera sees an ellipse, which a circle misses by pixels too.
-                el = _group_ellipse(B, g["bands"] + [i], budget)
-                if el is None or el[5] > tol:
-                    continue
-                rms, half_w = el[5], _ellipse_extent(el[0], el[1], el[2])[0]
-            widest = max(g["widest"], B.right[i] - B.left[i] + 1)
-            if 2 * half_w < widest - 2.0:
-                continue
-            gap = max(B.top[i] - g["bottom"] - 1, 0)
-            if max(g["gmax"], gap) > min(2 * r, MAX_DARK_GAP):
-                continue
-            # Positive gaps so far (dark stripes): count, shortest, longest.
-            n_gp = g["n_gp"] + (gap > 0)
-            gmin = min(g["gmin"], gap) if gap > 0 else g["gmin"]
-            gmax = max(g["gmax"], gap)
-            if n_gp >= 2 and gmax - gmin > max(3.0, 0.15 * gmax):
-                continue  # the dark stripes of one LED repeat with its period: equal lengths
-            g["bands"].append(i)
-            g.update(mom=mom, widest=widest, n_gp=n_gp, gmin=gmin, gmax=gmax,
-                     left=min(g["left"], B.left[i]), right=max(g["right"], B.right[i]),
-                     bottom=max(g["bottom"], B.bottom[i]), rms=rms if len(g["bands"]) >= 3 else 0.0)
-            placed = True
-            break
-        if not placed:
-            groups.append({"bands": [i], "mom": list(B.mom[i]), "widest": B.right[i] - B.left[i] + 1,
-                           "n_gp": 0, "gmin": math.inf, "gmax": 0, "left": B.left[i], "right": B.right[i],
-                           "bottom": B.bottom[i], "rms": 0.0})
-    return [g["bands"] for g in groups]
-
-
-def _group_ellipse(B, idx, budget=None):
-    """Ellipse through the valid edge points of bands ``idx``; None unless plausible (or
-    ``budget`` refuses :data:`ELLIPSE_COST`)."""
-    lut = np.zeros(B.n, bool)
-    lut[idx] = True
-    sel = B.ok & lut[B.band]
-    if sel.sum() < 12 or (budget is not None and not budget.take(ELLIPSE_COST)):
-        return None
-    el = _fit_ellipse(B.px[sel], B.py[sel])
-    # A disc tilted by up to ~60 degrees; flatter conics are chance fits.
-    if el is None or el[4] < 0.5 * el[3]:
-        return None
-    return el
+    left = budget.left if budget is not None else math.inf
+    group, n_groups, order, too_many, left, refused = kernels.group_bands(
+        B.extent, B.mom, B.ends, B.ok, B.band, max_groups, left, ELLIPSE_COST, float(MAX_DARK_GAP))
+    if budget is not None:
+        budget.left = left
+        budget.refused += refused
+    if too_many:
+        return []
+    groups = [[] for _ in range(n_groups)]
+    for i in order.tolist():
+        groups[group[i]].append(i)
+    return groups
 
 
 def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
-    xya, mom, med_slope = kernels.group_points(B.ends, B.ok, B.band, B.mom_arr, np.asarray(idx, np.int64))
+    xya, mom, med_slope = kernels.group_points(B.ends, B.ok, B.band, B.mom, np.asarray(idx, np.int64))
     x, y = xya[0], xya[1]
     if x.size < 4:
         return None
@@ -348,8 +196,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     left, right = min(B.left[i] for i in idx), max(B.right[i] for i in idx)
     widest = max(B.right[i] - B.left[i] + 1 for i in idx)
     span = bottom - top + 1
-    mom = mom.tolist()
-    cx, cy, r, rms = _kasa(mom)
+    cx, cy, r, rms = kernels.kasa(mom)
     fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
     if not fitted:
         # One thin band does not fix the curvature: take its widest chord as the
@@ -373,7 +220,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     a_ax = b_ax = ext_c = ext_r = r
     if fitted and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
         # A tilted camera sees an ellipse; take it only when it clearly fits better.
-        el = _fit_ellipse(x, y)
+        el = fit_ellipse(x, y)
         if el is not None:
             conic, ecx, ecy, ea, eb, erms = el
             if (erms < 0.6 * rms and eb > 0.5 * ea and abs(ecx - cx) < 0.5 * r and abs(ecy - cy) < 0.5 * r
@@ -381,7 +228,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
                 shape = ("ellipse", conic)
                 cx, cy, a_ax, b_ax, rms = ecx, ecy, ea, eb, erms
                 r = math.sqrt(ea * eb)
-                ext_c, ext_r = _ellipse_extent(conic, cx, cy)
+                ext_c, ext_r = ellipse_extent(conic, cx, cy)
     if fitted:
         # Centre standard error from the fit's geometry (the circle's, for an ellipse
         # too): edge noise of at least 0.05 px, plus a bias that grows with the blur.
@@ -401,13 +248,13 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     # and cuts through the pixels, so take the narrower chord of the line's two
     # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
     if shape[0] == "circle":
-        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = kernels.circle_stripes(
+        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.circle_stripes(
             S, W, H, cx, cy, r, ext_r, float(bg))
     else:
         prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
         npr = prow.size
         xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
-        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = kernels.chord_stripes(
+        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.chord_stripes(
             S, W, prow, np.maximum(xl[:npr], xl[npr:]), np.minimum(xr[:npr], xr[npr:]), float(bg))
     if not ok:
         return None   # no line inside the disc, or nothing above the background

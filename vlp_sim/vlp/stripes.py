@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import kernels
+from . import profile_kernels as kernels
 
 __all__ = ["StripeFit", "measure_stripes", "upper_envelope"]
 
