@@ -134,9 +134,14 @@ class Frame:
     def reduced(self, s: int) -> np.ndarray:
         """Grey copy averaged down by ``s`` (a power of two; 1 = the grey frame itself)."""
         a = self.img
+        # At exactly half size OpenCV's 8-bit bilinear resize weighs each 2 x 2 block
+        # 1/4 in 11-bit fixed point: (sum + 2) >> 2, the area average bit for bit, and
+        # about a fifth faster on grey frames (not so for 16-bit and float, which keep
+        # INTER_AREA).
+        interp = cv2.INTER_LINEAR if a.dtype == np.uint8 else cv2.INTER_AREA
         while s > 1 and a.shape[0] >= 2 and a.shape[1] >= 2:
             h, w = a.shape[0] // 2, a.shape[1] // 2
-            a = cv2.resize(a[:2 * h, :2 * w], (w, h), interpolation=cv2.INTER_AREA)
+            a = cv2.resize(a[:2 * h, :2 * w], (w, h), interpolation=interp)
             s //= 2
         return self._grey(a)
 
