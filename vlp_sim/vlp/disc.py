@@ -21,7 +21,6 @@ import numpy as np
 
 from . import disc_kernels as kernels
 from . import profile_kernels
-from .ellipse import ellipse_extent, fit_ellipse
 
 __all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
@@ -40,6 +39,31 @@ ELLIPSE_COST = 0.3
 
 
 # ----------------------------------------------------------------------- geometry
+
+
+def _fit_ellipse(x: np.ndarray, y: np.ndarray):
+    """Direct least-squares ellipse through points ``x``, ``y`` (px); see
+    :func:`vlp_sim.vlp.disc_kernels.fit_ellipse`.
+
+    Returns
+    -------
+    (conic, cx, cy, a, b, rms) or None
+        ``conic`` = (A, B, C, D, E, F) of ``A x^2 + B x y + C y^2 + D x + E y + F = 0``
+        in pixel coordinates; centre (px); semi-axes a >= b (px); rms Sampson
+        distance of the points (px).
+    """
+    el = kernels.fit_ellipse(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64))
+    if el[0] == 0.0:
+        return None
+    return el[1:7], el[7], el[8], el[9], el[10], el[11]
+
+
+def _ellipse_extent(conic, cx, cy):
+    """Half-widths (px) of an ellipse's bounding box along x and y."""
+    A, B, C, D, E, F = conic
+    F0 = A * cx * cx + B * cx * cy + C * cy * cy + D * cx + E * cy + F
+    det = 4 * A * C - B * B
+    return math.sqrt(max(-4 * C * F0 / det, 0.0)), math.sqrt(max(-4 * A * F0 / det, 0.0))
 
 
 def _chords(shape, rows: np.ndarray):
@@ -220,7 +244,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     a_ax = b_ax = ext_c = ext_r = r
     if fitted and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
         # A tilted camera sees an ellipse; take it only when it clearly fits better.
-        el = fit_ellipse(x, y)
+        el = _fit_ellipse(x, y)
         if el is not None:
             conic, ecx, ecy, ea, eb, erms = el
             if (erms < 0.6 * rms and eb > 0.5 * ea and abs(ecx - cx) < 0.5 * r and abs(ecy - cy) < 0.5 * r
@@ -228,7 +252,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
                 shape = ("ellipse", conic)
                 cx, cy, a_ax, b_ax, rms = ecx, ecy, ea, eb, erms
                 r = math.sqrt(ea * eb)
-                ext_c, ext_r = ellipse_extent(conic, cx, cy)
+                ext_c, ext_r = _ellipse_extent(conic, cx, cy)
     if fitted:
         # Centre standard error from the fit's geometry (the circle's, for an ellipse
         # too): edge noise of at least 0.05 px, plus a bias that grows with the blur.

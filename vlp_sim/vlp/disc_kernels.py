@@ -19,11 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, objmode
+from numba import njit
 
-from .ellipse import fit_ellipse_flat
-
-__all__ = ["JIT", "line_runs", "bands", "solve3", "refine_circle", "group_points", "kasa", "group_bands"]
+__all__ = ["JIT", "line_runs", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse", "group_bands"]
 
 #: Numba options of every kernel: cached on disk, GIL released, NumPy's error model
 #: (division by zero gives inf / nan as NumPy's would, no exception).
@@ -381,7 +379,93 @@ def kasa(m):
     return a, b, r, math.sqrt(ssr / n) / (2 * r)
 
 
-@njit(**dict(JIT, nogil=False))   # the ellipse fit runs in object mode, under the GIL
+@njit(**JIT)
+def fit_ellipse(x, y):
+    """Direct least-squares ellipse (Fitzgibbon's method in Halir and Flusser's stable form).
+
+    Parameters
+    ----------
+    x, y : (n,) float64
+        Points (px).
+
+    Returns
+    -------
+    tuple of 12 floats
+        (1, A, B, C, D, E, F, cx, cy, a, b, rms): the conic ``A x^2 + B x y + C y^2 +
+        D x + E y + F = 0`` in pixel coordinates, its centre (px), semi-axes a >= b (px)
+        and the rms Sampson distance of the points (px); (0, nan, ...) when the points
+        fix no ellipse (singular scatter, complex eigenvalues, no elliptic solution).
+    """
+    nan = np.nan
+    fail = (0.0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+    n = x.size
+    if n < 5:
+        return fail
+    mx, my = x.mean(), y.mean()
+    s = 1e-9
+    for i in range(n):
+        s = max(s, abs(x[i] - mx), abs(y[i] - my))
+    # Scatter matrices of the quadratic (xx, xy, yy) and linear (x, y, 1) parts.
+    S1 = np.zeros((3, 3))
+    S2 = np.zeros((3, 3))
+    S3 = np.zeros((3, 3))
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    for i in range(n):
+        xs, ys = (x[i] - mx) / s, (y[i] - my) / s
+        d1[0], d1[1], d1[2] = xs * xs, xs * ys, ys * ys
+        d2[0], d2[1], d2[2] = xs, ys, 1.0
+        for a in range(3):
+            for b in range(3):
+                S1[a, b] += d1[a] * d1[b]
+                S2[a, b] += d1[a] * d2[b]
+                S3[a, b] += d2[a] * d2[b]
+    try:
+        T = -np.linalg.solve(S3, np.ascontiguousarray(S2.T))
+        R = S1 + S2 @ T
+        M = np.empty((3, 3))
+        M[0], M[1], M[2] = R[2] / 2, -R[1], R[0] / 2
+        _, V = np.linalg.eig(M)
+    except Exception:   # singular scatter, or eigenvalues off the real line
+        return fail
+    col = -1
+    for j in range(3):
+        if 4 * V[0, j] * V[2, j] - V[1, j] ** 2 > 0:
+            col = j
+            break
+    if col < 0:
+        return fail
+    A, B, C = V[0, col], V[1, col], V[2, col]
+    Dn = T[0, 0] * A + T[0, 1] * B + T[0, 2] * C
+    En = T[1, 0] * A + T[1, 1] * B + T[1, 2] * C
+    Fn = T[2, 0] * A + T[2, 1] * B + T[2, 2] * C
+    # Undo the normalisation x = mx + s xs.
+    A2, B2, C2 = A / s ** 2, B / s ** 2, C / s ** 2
+    D2_ = Dn / s - 2 * A2 * mx - B2 * my
+    E2_ = En / s - 2 * C2 * my - B2 * mx
+    F2_ = Fn + A2 * mx * mx + B2 * mx * my + C2 * my * my - Dn / s * mx - En / s * my
+    det = 4 * A2 * C2 - B2 * B2
+    if not det > 0:
+        return fail
+    cx = (B2 * E2_ - 2 * C2 * D2_) / det
+    cy = (B2 * D2_ - 2 * A2 * E2_) / det
+    F0 = A2 * cx * cx + B2 * cx * cy + C2 * cy * cy + D2_ * cx + E2_ * cy + F2_
+    # Eigenvalues of [[A2, B2 / 2], [B2 / 2, C2]].
+    mean, dev = 0.5 * (A2 + C2), math.sqrt((0.5 * (A2 - C2)) ** 2 + (0.5 * B2) ** 2)
+    e1, e2 = mean - dev, mean + dev
+    if F0 == 0 or -F0 / e1 <= 0 or -F0 / e2 <= 0:
+        return fail
+    a1, a2 = math.sqrt(-F0 / e1), math.sqrt(-F0 / e2)
+    ss = 0.0
+    for i in range(n):
+        val = A2 * x[i] * x[i] + B2 * x[i] * y[i] + C2 * y[i] * y[i] + D2_ * x[i] + E2_ * y[i] + F2_
+        gx, gy = 2 * A2 * x[i] + B2 * y[i] + D2_, B2 * x[i] + 2 * C2 * y[i] + E2_
+        g = max(math.sqrt(gx * gx + gy * gy), 1e-12)
+        ss += (val / g) ** 2
+    return 1.0, A2, B2, C2, D2_, E2_, F2_, cx, cy, max(a1, a2), min(a1, a2), math.sqrt(ss / n)
+
+
+@njit(**JIT)
 def group_bands(extent, mom, ends, ok, band, max_groups, budget_left, ellipse_cost, max_dark_gap):
     """Join the bright bands of each LED (:func:`vlp_sim.vlp.disc.analyse_window`, step 3).
 
@@ -469,8 +553,7 @@ def group_bands(extent, mom, ends, ok, band, max_groups, budget_left, ellipse_co
                     if ok[q] and (group[band[q]] == g or band[q] == i):
                         xs[j], ys[j] = ends[0, q], ends[1, q]
                         j += 1
-                with objmode(el="UniTuple(float64, 12)"):
-                    el = fit_ellipse_flat(xs, ys)
+                el = fit_ellipse(xs, ys)
                 # A disc tilted by up to ~60 degrees; flatter conics are chance fits.
                 if el[0] == 0.0 or el[10] < 0.5 * el[9] or el[11] > tol:
                     continue
