@@ -175,11 +175,13 @@ def bench_hostile(sizes=((384, 512), (1536, 2048))):
             yy, xx = np.mgrid[0:h, 0:w]
             clean = np.zeros((h, w), np.uint8)
             clean[((yy - h / 2) ** 2 + (xx - w / 2) ** 2 < 40 ** 2) & ((yy // 4) % 2 == 0)] = 220
-            t_clean = best(clean, 5)
+            # Minimum of many runs: on a shared host the clean frame (1-3 ms) swings by 2x
+            # between runs, and it is the ratio's denominator.
+            t_clean = best(clean, 25)
             for name, img in hostile_frames(h, w).items():
                 stats = {}
                 detect_leds(img, stats=stats)
-                t = best(img, 3)
+                t = best(img, 5)
                 rows.append({"size": [w, h], "frame": name, "ms": round(1e3 * t, 2), "clean_ms": round(1e3 * t_clean, 3),
                              "ratio": round(t / t_clean, 1), "work_used": stats["work_used"],
                              "work_limit": round(stats["work_limit"], 1), "capped": stats["capped"]})
