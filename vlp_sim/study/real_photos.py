@@ -60,6 +60,7 @@ from ..io import atomic_write_bytes, json_bytes, png_bytes, read_image, to_jsona
 from ..resources import resolve
 from ..sim.scene import load_scene
 from ..vlp.decoder import DEFAULT_TOLERANCE
+from ..vlp.detection import compile_kernels
 from ..vlp.locate import FREQUENCY, locate_detailed
 from ..vlp.row_time import fit_row_time, periods_from_detections
 
@@ -428,6 +429,9 @@ def run_real_photos(cfg: RealPhotosConfig, out: str | Path) -> dict:
     photos, leds = [], []
     scenes: dict = {}
     pooled: dict = {}
+    # The detector's compiled kernels load once per process (~0.5 s): before the clock
+    # starts, so that a photo's time is the work on that photo.
+    compile_kernels()
     for spec in cfg.photos:
         t0 = time.perf_counter()
         img = read_image(cfg.photo_root / spec.file)
