@@ -68,12 +68,7 @@ def test_circle_fits_recover_a_circle():
 def _envelope_reference(p, period):
     """The stripe envelope in NumPy (before the quarter-period smoothing)."""
     n = p.size
-    pk = float(p.max())
-    logp = np.log(np.maximum(p, 1e-4 * pk) if pk > 0 else np.full(n, 1e-30, np.float32))
-    d = np.abs(np.diff(logp))
-    flat = np.ones(n, bool)
-    flat[1:] &= d < math.log(1.4)
-    flat[:-1] &= d < math.log(1.4)
+    _, logp, flat = stripes._envelope_prep(p)   # log profile and ramp-free samples: NumPy already
     size = max(int(int(period) + 1) | 1, 1)
     mm = cv2.dilate(p.reshape(-1, 1), np.ones((size, 1), np.uint8)).ravel() if size > 1 else p
     bright = p > 0.3 * mm
