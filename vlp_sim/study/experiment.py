@@ -37,6 +37,7 @@ from ..io import MAX_MODEL_BYTES, atomic_write_bytes, json_bytes, make_folder, r
 from ..sim.scene import check_scene_parts
 from ..resources import is_name, shipped
 from ..sim.sensor import load_sensor
+from ..vlp.detection import compile_kernels
 from ..vlp.gates import gate_batch, gate_fix
 from ..vlp.locate import FREQUENCY, identify_stage, load_model, room_bounds, solve_stage
 from ..vlp.solver import solve_pose
@@ -228,6 +229,9 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     model = FREQUENCY if run.model == FREQUENCY else load_model(run.model, scene)
     led_map = None if scene.ids_repeat else scene.led_map()
     bounds = room_bounds(scene)
+    # The detector's compiled kernels load once per process (~0.5 s): not inside the
+    # first frame's detection time.
+    compile_kernels()
     frames = []
     for i, frame in render_shard_frames(ds, shard):
         p = i // ds.frames_per_pose

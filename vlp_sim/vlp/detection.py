@@ -307,8 +307,11 @@ def compile_kernels() -> None:
     ellipse; 8-bit, 16-bit and float; both readout directions) and
     :func:`vlp_sim.vlp.stripes.measure_stripes` on a striped profile. (Numba's
     ``compile(signature)`` would not do: a later call does not find what it cached.)
-    Returns nothing.
+    Once per process: later calls return at once. Returns nothing.
     """
+    global _KERNELS_READY
+    if _KERNELS_READY:
+        return
     yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
     bright = (np.arange(240) // 6) % 2 == 0
     disc = ((xx - 90) ** 2 + (yy - 120) ** 2 < 40 ** 2)
@@ -320,6 +323,10 @@ def compile_kernels() -> None:
             detect_leds(frame)
     lines = np.arange(200)
     stripes.measure_stripes((100.0 * np.exp(-((lines - 100) / 60.0) ** 2) * ((lines // 7) % 2)).astype(np.float32))
+    _KERNELS_READY = True
+
+
+_KERNELS_READY = False
 
 
 def work_limit(height: int, width: int) -> float:
