@@ -229,9 +229,7 @@ def run_experiment_shard(run: ScenarioRun, shard: int) -> dict:
     model = FREQUENCY if run.model == FREQUENCY else load_model(run.model, scene)
     led_map = None if scene.ids_repeat else scene.led_map()
     bounds = room_bounds(scene)
-    # The detector's compiled kernels load once per process (~0.5 s): not inside the
-    # first frame's detection time.
-    compile_kernels()
+    compile_kernels()   # (loads once per process, ~0.5 s: not in the first frame's detection time)
     frames = []
     for i, frame in render_shard_frames(ds, shard):
         p = i // ds.frames_per_pose
