@@ -68,7 +68,7 @@ def test_circle_fits_recover_a_circle():
 def _envelope_reference(p, period):
     """The stripe envelope in NumPy (before the quarter-period smoothing)."""
     n = p.size
-    _, logp, flat = stripes._envelope_prep(p)   # log profile and ramp-free samples: NumPy already
+    logp, flat = stripes._envelope_prep(p)   # log profile and ramp-free samples: NumPy already
     size = max(int(int(period) + 1) | 1, 1)
     mm = cv2.dilate(p.reshape(-1, 1), np.ones((size, 1), np.uint8)).ravel() if size > 1 else p
     bright = p > 0.3 * mm

@@ -96,13 +96,12 @@ class _Bands:
     Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px; lists, and
     the rows of the (4, n) array ``extent``), ``touch`` (reaches the image border) and
     ``mom[k]`` (Kasa moments of its valid edge points); ``n`` bands kept of ``n_all``
-    found. Per edge point (two per line, left then right; rows of the (4, 2 L) array
-    ``ends``): ``px``, ``py`` (px), ``slope`` (rim steepness, fraction of the line
-    level per px), ``amp`` (line level above background), and ``ok``, ``band``.
+    found. Per edge point (two per line, left then right): the rows of the (4, 2 L)
+    array ``ends``, x and y (px), rim slope (fraction of the line level per px) and
+    line level above background; and ``ok``, ``band``.
     """
 
-    __slots__ = ("top", "bottom", "left", "right", "touch", "px", "py", "ok", "slope", "amp", "band", "n",
-                 "n_all", "ends", "mom", "extent")
+    __slots__ = ("top", "bottom", "left", "right", "touch", "ok", "band", "n", "n_all", "ends", "mom", "extent")
 
 
 def _line_runs(binary):
@@ -168,7 +167,6 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
     B = _Bands()
     B.n, B.n_all = extent.shape[1], n_all
     B.ends, B.extent = ends, extent
-    B.px, B.py, B.slope, B.amp = ends
     B.ok, B.band, B.mom = ok, band, mom
     B.top, B.bottom, B.left, B.right = extent.tolist()
     W = roi.shape[1]

@@ -132,7 +132,7 @@ def upper_envelope(p: np.ndarray, period: float) -> np.ndarray:
 
 
 def _envelope_prep(p: np.ndarray) -> tuple:
-    """The period-independent part of :func:`upper_envelope`: (positions, log profile,
+    """The period-independent part of :func:`upper_envelope`: (log profile,
     samples off the exposure ramps), computed once per profile for all its periods."""
     n = p.size
     pk = float(p.max())
@@ -142,7 +142,7 @@ def _envelope_prep(p: np.ndarray) -> tuple:
     flat = np.ones(n, bool)
     flat[1:] &= d < math.log(1.4)
     flat[:-1] &= d < math.log(1.4)
-    return np.arange(n), logp, flat
+    return logp, flat
 
 
 def _envelope_key(n: int, period: float) -> tuple:
@@ -154,7 +154,7 @@ def _envelope_key(n: int, period: float) -> tuple:
 
 def _upper_envelope(p: np.ndarray, period: float, prep: tuple) -> np.ndarray:
     n = p.size
-    _, logp, flat = prep
+    logp, flat = prep
     # Moving maximum over a period (odd length), as cv2.dilate of the profile would.
     U = kernels.envelope_tops(p, max(int(int(period) + 1) | 1, 1), logp, flat)
     # Smooth over a quarter period: the knots carry the noise of single lines, which
