@@ -58,14 +58,6 @@ def _fit_ellipse(x: np.ndarray, y: np.ndarray):
     return el[1:7], el[7], el[8], el[9], el[10], el[11]
 
 
-def _ellipse_extent(conic, cx, cy):
-    """Half-widths (px) of an ellipse's bounding box along x and y."""
-    A, B, C, D, E, F = conic
-    F0 = A * cx * cx + B * cx * cy + C * cy * cy + D * cx + E * cy + F
-    det = 4 * A * C - B * B
-    return math.sqrt(max(-4 * C * F0 / det, 0.0)), math.sqrt(max(-4 * A * F0 / det, 0.0))
-
-
 def _chords(shape, rows: np.ndarray):
     """Left and right ends (px) of the disc's chords on ``rows``; nan outside the disc.
 
@@ -250,7 +242,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
                 shape = ("ellipse", conic)
                 cx, cy, a_ax, b_ax, rms = ecx, ecy, ea, eb, erms
                 r = math.sqrt(ea * eb)
-                ext_c, ext_r = _ellipse_extent(conic, cx, cy)
+                ext_c, ext_r = kernels.ellipse_extent(conic, cx, cy)
     if fitted:
         # Centre standard error from the fit's geometry (the circle's, for an ellipse
         # too): edge noise of at least 0.05 px, plus a bias that grows with the blur.

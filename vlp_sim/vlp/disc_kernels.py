@@ -21,7 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["JIT", "line_runs", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse", "group_bands"]
+__all__ = ["JIT", "line_runs", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse",
+           "ellipse_extent", "group_bands"]
 
 #: Numba options of every kernel: cached on disk, GIL released, NumPy's error model
 #: (division by zero gives inf / nan as NumPy's would, no exception).
@@ -466,6 +467,16 @@ def fit_ellipse(x, y):
 
 
 @njit(**JIT)
+def ellipse_extent(conic, cx, cy):
+    """Half-widths (px) along x and y of the bounding box of the ellipse ``conic`` =
+    (A, B, C, D, E, F) centred at (``cx``, ``cy``) (px)."""
+    A, B, C, D, E, F = conic
+    F0 = A * cx * cx + B * cx * cy + C * cy * cy + D * cx + E * cy + F
+    det = 4 * A * C - B * B
+    return math.sqrt(max(-4 * C * F0 / det, 0.0)), math.sqrt(max(-4 * A * F0 / det, 0.0))
+
+
+@njit(**JIT)
 def group_bands(extent, mom, ends, ok, band, max_groups, budget_left, ellipse_cost, max_dark_gap):
     """Join the bright bands of each LED (:func:`vlp_sim.vlp.disc.analyse_window`, step 3).
 
@@ -557,10 +568,7 @@ def group_bands(extent, mom, ends, ok, band, max_groups, budget_left, ellipse_co
                 # A disc tilted by up to ~60 degrees; flatter conics are chance fits.
                 if el[0] == 0.0 or el[10] < 0.5 * el[9] or el[11] > tol:
                     continue
-                A, B, C, D, E, F, ecx, ecy = el[1], el[2], el[3], el[4], el[5], el[6], el[7], el[8]
-                F0 = A * ecx * ecx + B * ecx * ecy + C * ecy * ecy + D * ecx + E * ecy + F
-                det = 4 * A * C - B * B
-                rms, half_w = el[11], math.sqrt(max(-4 * C * F0 / det, 0.0))
+                rms, half_w = el[11], ellipse_extent(el[1:7], el[7], el[8])[0]
             widest = max(gwid[g], right[i] - left[i] + 1)
             if 2 * half_w < widest - 2.0:
                 continue
