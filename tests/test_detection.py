@@ -10,6 +10,7 @@ runs the Mitsuba renderer on the paper's rig and checks against its labels.
 from __future__ import annotations
 
 import math
+import warnings
 
 import cv2
 import numpy as np
@@ -17,7 +18,8 @@ import pytest
 
 import vlp_sim as v
 from vlp_sim.errors import VlpSimError
-from vlp_sim.vlp.detection import FEATURES_EXTENDED, FEATURES_PAPER, LedObservation, detect_leds
+from vlp_sim.vlp.detection import (FEATURES_EXTENDED, FEATURES_PAPER, DetectionCapWarning, LedObservation,
+                                   detect_leds)
 from vlp_sim.sim.led import LedProfile
 
 from helpers import ROOT
@@ -219,6 +221,47 @@ def test_optical_blur_of_a_real_lens():
 
 
 # --------------------------------------------------------------- false positives
+
+
+def _dim_noisy_frame(axis, striped=True, noise=8.0, seed=1):
+    """Two 80 px LEDs 40 DN above a black background (1 DN), 12-line stripes (or none),
+    Gaussian noise clipped at 0 as a sensor's black level clips it (1200 x 900, 8 bit)."""
+    H, W = 900, 1200
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    img = np.full((H, W), 1.0, np.float32)
+    centres = [(400.0, 450.0), (800.0, 430.0)]
+    t = xx if axis == "columns" else yy
+    on = (t / 12.0) % 1.0 < 0.5 if striped else np.ones((H, W), bool)
+    for cx, cy in centres:
+        img += 40.0 * ((((xx - cx) ** 2 + (yy - cy) ** 2) < 40.0 ** 2) & on)
+    img += np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), centres
+
+
+@pytest.mark.parametrize("axis", ["rows", "columns"])
+@pytest.mark.parametrize("noise", [5.0, 8.0])
+def test_dim_leds_in_noise_clipped_at_black(axis, noise):
+    """A dark room at high gain: LEDs at 5-8 noise sigmas, half the background pixels 0.
+
+    The full-resolution noise estimate misses such noise (its low percentiles are 0), so
+    the search sees the reduced copy's own noise and the windows their border's: before,
+    ~1800 noise blobs filled the work cap, and a noise peak beside a found LED sent the
+    window to the envelope path, which lost it or reported a fragment."""
+    img, centres = _dim_noisy_frame(axis, noise=noise)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DetectionCapWarning)
+        obs = detect_leds(img)
+    assert len(obs) == 2 and all(o.is_beacon for o in obs), [(o.center_px, o.stripe_period_rows) for o in obs]
+    for o, (cx, cy) in zip(sorted(obs, key=lambda o: o.center_px[0]), centres):
+        assert math.hypot(o.center_px[0] - cx, o.center_px[1] - cy) < 1.0
+        assert o.stripe_period_rows == pytest.approx(12.0, rel=0.01)
+        assert o.rolling_axis == axis
+
+
+def test_dim_unstriped_lights_in_noise_are_no_beacons():
+    """The same frame with steady lights: noise makes no stripes."""
+    img, _ = _dim_noisy_frame("rows", striped=False)
+    assert not [o for o in detect_leds(img) if o.is_beacon]
 
 
 def test_no_led_no_detection():

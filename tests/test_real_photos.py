@@ -136,6 +136,29 @@ def test_unmodulated_lamp_is_no_beacon(name):
 
 @needs_photos
 @pytest.mark.slow
+def test_photo_with_high_gain_noise():
+    """The chandelier photo 01-25-07-75 (three dim lamps, ~40 DN of 255, on a black room)
+    with 8 DN of Gaussian noise per channel, clipped at 0 as a camera's black level
+    clips it: every striped lamp still found once, at its centre, with its frequency.
+    (Before the axis vote summed lines, the noise outvoted the stripes: no lamp.)"""
+    truth = _truth()
+    name = "chandelier0__2013-05-11--01-25-07-75.jpg"
+    img = cv2.imread(str(LUX / name), cv2.IMREAD_COLOR)
+    noisy = np.clip(img + np.random.default_rng(0).normal(0.0, 8.0, img.shape), 0, 255).astype(np.uint8)
+    beacons = [o for o in detect_leds(noisy) if o.is_beacon]
+    leds = truth["photos"][name]["leds"]
+    assert len(beacons) == len(leds), [(o.center_px, o.stripe_period_rows) for o in beacons]
+    for led in leds:
+        x, y = led["center_px_approx"]
+        o = min(beacons, key=lambda o: math.hypot(o.center_px[0] - x, o.center_px[1] - y))
+        assert math.hypot(o.center_px[0] - x, o.center_px[1] - y) <= 15.0
+        assert o.rolling_axis == "columns"
+        f = 1.0 / (o.stripe_period_rows * truth["row_time_s"])
+        assert f == pytest.approx(led["frequency_hz"], rel=0.03), (led, f)
+
+
+@needs_photos
+@pytest.mark.slow
 def test_frequencies_median():
     truth = _truth()
     errs = []

@@ -17,7 +17,11 @@ reduced copy and votes on the readout direction.
   pixels.
 - :func:`vote_axis` finds the readout direction from the stripes: within the
   brightest blobs, the summed absolute differences between neighbouring pixels
-  along v and along u (:func:`vlp_sim.envelope.axis_gradients`). Stripes lie across
+  along v and along u (:func:`vlp_sim.vlp.envelope.axis_gradients`), and where they
+  do not favour one direction by :data:`AXIS_DECISIVE`, the total variation of the
+  line sums along v against that of the column sums along u
+  (:func:`vlp_sim.vlp.envelope.axis_variation`: sums average out the pixel noise
+  that drowns the stripes of a dim lamp in neighbour differences). Stripes lie across
   the rolling axis, so a striped LED varies far more along it; round unstriped
   lights vote about equally both ways, and each blob's vote is weighted by its
   peak level so that the lamps, not the dimly lit room, decide. The stripe
@@ -34,12 +38,15 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
-from .envelope import MAX_ASPECT, axis_gradients
+from .envelope import MAX_ASPECT, axis_gradients, axis_variation
 
 __all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large", "MAX_BLOBS"]
 
 #: A vote needs the stripe direction to dominate by this factor; else "rows".
 AXIS_MARGIN = 1.3
+#: A blob whose neighbour differences favour one direction by this factor votes with
+#: them; else with the variation of its line and column sums.
+AXIS_DECISIVE = 2.0
 #: Most candidate regions kept from the reduced frame (docs/design.md section 15):
 #: the development photos have 4-35, a frame of hundreds is texture or a hostile input.
 MAX_BLOBS = 128
@@ -224,7 +231,12 @@ def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
     for v0, v1, u0, u1, peak, _ in top:
         if v1 - v0 < 3 or u1 - u0 < 3 or peak - bg < 0.25 * (top[0][4] - bg):
             continue
-        gv, gu = axis_gradients(frame.crop_grey(v0, v1, u0, u1, native=True))
+        crop = frame.crop_grey(v0, v1, u0, u1, native=True)
+        gv, gu = axis_gradients(crop)
+        if max(gv, gu) < AXIS_DECISIVE * min(gv, gu):
+            # Not clearly striped by neighbour differences: noise may hide the stripes
+            # there; line and column sums average it out (three times the cost).
+            gv, gu = axis_variation(crop)
         tot = gv + gu
         if tot <= 0:
             continue

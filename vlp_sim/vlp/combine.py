@@ -362,7 +362,14 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         return []
     roi = np.ascontiguousarray(native, dtype=np.float32)
     ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
-    bg = float(np.partition(ring, ring.size // 2)[ring.size // 2])
+    k50, k75 = ring.size // 2, (3 * ring.size) // 4
+    part = np.partition(ring, (k50, k75))
+    bg = float(part[k50])
+    # The window's own noise, from the upper spread of its border (the frame's estimate
+    # misses noise clipped at black, whose upper half is all there is): a peak within
+    # 5 sigma of the background is noise (the largest of ~10^4 pixels' noise reaches
+    # ~4 sigma), not light for another peel or an unexplained luminaire.
+    noise_floor = 5.0 * (float(part[k75]) - bg) / 0.674
     # Line sums are differences of the window's integral: exact in 32-bit integers for
     # 8-bit windows (the cheapest), in float64 otherwise.
     if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
@@ -370,12 +377,12 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     else:
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
     info = {}
-    discs = analyse_window(roi, (r0, c0), shape_rf, floor, d_min, d_max, bg, S, peak, budget, info)
+    discs = analyse_window(roi, (r0, c0), shape_rf, max(floor, noise_floor), d_min, d_max, bg, S, peak, budget, info)
     for m in discs:
         disc_stripes(m, p_max, budget)
     if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and (
             info["rest_peak"] - bg if info["rest_peak"] is not None else _unexplained(roi, bg, discs, r0, c0)
-    ) < _PEEL_FRACTION * max(m["level"] for m in discs):
+    ) < max(_PEEL_FRACTION * max(m["level"] for m in discs), noise_floor):
         # Sharp striped discs explain the window's light (renders, clean cameras): the
         # envelope path would find the same LEDs, less precisely.
         return discs

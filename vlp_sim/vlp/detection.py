@@ -294,6 +294,34 @@ def _noise_threshold(s, full, peak):
     return bg, sigma, bg + max(8.0 * sigma, floor), floor
 
 
+def _reduced_threshold(R):
+    """Least search threshold on the reduced copy ``R`` (image units): its darkest
+    tenth, ``p10``, plus 7 of its own noise sigmas, at most a third of the way to its
+    peak. The sigma is that of neighbour differences along its lines (1.4826 times
+    their median absolute value, over sqrt 2): smooth gradients, lit walls and the
+    LEDs themselves leave the median difference alone.
+
+    Noise clipped at black (a dark room at high gain: half the background pixels read
+    0) fools the full-resolution estimate: its low percentiles are 0, its upper spread
+    is capped by the peak, and the averaged background of the reduced copy sits well
+    above the full-resolution one. Thousands of noise blobs then pass the search and
+    the work cap drops the LEDs. The reduced copy's own statistics are those of what
+    is thresholded. A frame without such noise keeps its threshold (this floor lies
+    below it).
+    """
+    # ~2000 pixels on evenly spaced whole lines (differences need neighbours).
+    step = max(1, -(-R.shape[0] * R.shape[1] // 2048))
+    rows = R[step // 2::step].astype(np.float32)
+    # (Sorting ~2000 float32 values is faster than np.partition, which slows down on
+    # the many equal values of a dark background.)
+    d = np.sort(np.abs(rows[:, 1:] - rows[:, :-1]).ravel())
+    lev = np.sort(rows.ravel())
+    p10 = float(lev[int(0.10 * (lev.size - 1))])
+    sigma = 1.4826 * float(d[d.size // 2]) / math.sqrt(2.0) if d.size else 0.0
+    peak = float(cv2.minMaxLoc(R)[1])
+    return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
+
+
 # ------------------------------------------------------------------------- public
 
 
@@ -419,6 +447,8 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     # Averaging over s x s pixels dilutes a striped LED to about its duty times its
     # level (and the noise by s): search the reduced copy at a lower threshold.
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
+    if s > 1 and threshold is None:
+        thr_r = max(thr_r, _reduced_threshold(R))
     counts = {}
     blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
     budget = WorkBudget(work_limit(H, W))

@@ -62,7 +62,7 @@ import numpy as np
 
 from .stripes import StripeFit, measure_stripes, upper_envelope
 
-__all__ = ["analyse_window", "axis_gradients", "aspect_ratio", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
+__all__ = ["analyse_window", "axis_gradients", "axis_variation", "aspect_ratio", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
            "BEACON_CYCLES", "CORE_COST", "REFILL_COST", "LUMINAIRE_COST", "LUMINAIRE_PX_PER_UNIT",
            "LINES_PER_UNIT"]
 
@@ -110,7 +110,9 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
 
     Stripes lie across the rolling axis, so a striped luminaire has far more
     variation along it than across it; a round, unstriped one has about as much
-    along both. Returns ``(g_v, g_u)`` (image units times pixels).
+    along both. Cheap, but pixel noise adds to both alike and can drown the stripes
+    of a dim lamp (:func:`axis_variation` does not). Returns ``(g_v, g_u)`` (image
+    units times pixels).
     """
     g = grey if grey.dtype in (np.uint8, np.uint16, np.float32) else grey.astype(np.float32)
     if g.shape[0] < 2 or g.shape[1] < 2:
@@ -118,6 +120,28 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
     gv = float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1))
     gu = float(cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1))
     return gv, gu
+
+
+def axis_variation(grey: np.ndarray) -> tuple[float, float]:
+    """Total variation of the line sums along v and of the column sums along u.
+
+    Stripes lie across the rolling axis and are uniform along each line, so the sums
+    of the lines across it carry every stripe edge while the sums along it average
+    the stripes out; a round, unstriped light gives both profiles about the same
+    variation (its rise and fall), whatever its box's aspect. Summing first makes the
+    measure robust to pixel noise: a sum of ``n`` pixels keeps the stripes and grows
+    their noise by only sqrt(n), where neighbour differences of single pixels
+    (high-ISO noise on a dim lamp) swamp the stripes of the whole box. Returns
+    ``(tv_v, tv_u)`` (image units times pixels).
+    """
+    g = grey if grey.dtype in (np.uint8, np.uint16, np.float32) else grey.astype(np.float32)
+    if g.shape[0] < 2 or g.shape[1] < 2:
+        return 0.0, 0.0
+    # Integer sums are exact in 32 bits (255 x 2^23 pixels) and several times faster.
+    depth = cv2.CV_32F if g.dtype == np.float32 else cv2.CV_32S
+    pv = cv2.reduce(g, 1, cv2.REDUCE_SUM, dtype=depth)
+    pu = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=depth)
+    return float(cv2.norm(pv[1:], pv[:-1], cv2.NORM_L1)), float(cv2.norm(pu[:, 1:], pu[:, :-1], cv2.NORM_L1))
 
 
 def _ellipse(points: np.ndarray):
