@@ -11,7 +11,8 @@ Per window (rolling frame, readout lines as rows):
    goes through :func:`vlp_sim.vlp.stripes.measure_stripes` and the better determined
    period is kept (:func:`disc_stripes`).
 2. When sharp striped discs explain the window's light (nothing brighter than a
-   fifth of their level is left outside them: renders, clean cameras), that is all.
+   fifth of their level, and than 5 noise sigmas of the window's border, is left
+   outside them: renders, clean cameras, dim LEDs under noise), that is all.
 3. Otherwise the envelope path runs, and each luminaire it finds is matched with the
    discs inside it: one well-fitted disc of a compatible size keeps its (more
    precise) outline; two or more are LEDs that the stripe fill joined; none, or only
@@ -26,6 +27,10 @@ as no beacon with a confidence under 0.5 and no period. Over the whole frame,
 :func:`drop_streak_fragments` then drops the pieces of striped streaks: a luminaire's
 light ends at its outline, a streak's goes on along the rolling axis with the same
 stripes.
+
+Length: the per-window choice between the two paths and the frame-wide rules of what
+is reported are one decision, read together; split, each half would need the other's
+thresholds.
 """
 from __future__ import annotations
 
@@ -365,11 +370,17 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     k50, k75 = ring.size // 2, (3 * ring.size) // 4
     part = np.partition(ring, (k50, k75))
     bg = float(part[k50])
-    # The window's own noise, from the upper spread of its border (the frame's estimate
-    # misses noise clipped at black, whose upper half is all there is): a peak within
-    # 5 sigma of the background is noise (the largest of ~10^4 pixels' noise reaches
-    # ~4 sigma), not light for another peel or an unexplained luminaire.
-    noise_floor = 5.0 * (float(part[k75]) - bg) / 0.674
+    # The window's own noise from its border's upper spread (the frame's estimate misses
+    # noise clipped at black), on the sides inside the image (an LED cut by the image
+    # edge lies on that side): a peak within 5 sigma (10^4 pixels' noise reaches ~4) is
+    # noise, not light for another peel or an unexplained luminaire.
+    sides = [a for a, inside in ((roi[0], r0 > 0), (roi[-1], r1 < shape_rf[0]), (roi[:, 0], c0 > 0),
+                                 (roi[:, -1], c1 < shape_rf[1])) if inside]
+    if len(sides) < 4:
+        inner = np.concatenate(sides) if sides else ring[:1]
+        k50, k75 = inner.size // 2, (3 * inner.size) // 4
+        part = np.partition(inner, (k50, k75))
+    noise_floor = 5.0 * (float(part[k75]) - float(part[k50])) / 0.674
     # Line sums are differences of the window's integral: exact in 32-bit integers for
     # 8-bit windows (the cheapest), in float64 otherwise.
     if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
