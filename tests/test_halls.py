@@ -270,3 +270,24 @@ def test_panels_are_never_reported_by_a_stripe_fragment(hall):
              if sum(math.hypot(lab["pixel"][0] - o.center_px[0], lab["pixel"][1] - o.center_px[1]) < 3.0
                     for o in obs) == 1]
     assert len(panels) >= 5 and len(found) >= len(panels) - 1, (len(found), len(panels))
+
+
+def test_luminaire_cut_by_the_frame_corner_is_found(hall):
+    """A round luminaire cut by the bottom-right corner of a 1024 x 768 hall frame (the hall
+    experiment's frame 378): its window's two sides on the image edge run through the
+    luminaire, so they must not count in the window's noise estimate (a noise floor taken
+    from the whole border put it above the luminaire's level and lost it)."""
+    import warnings
+
+    cam = hall.camera.replace(width=1024, height=768, fx=750.0, fy=750.0, cx=511.5, cy=383.5)
+    fr = v.FrameRenderer(hall.replace(camera=cam))
+    pose = v.Pose.from_degrees(0.16851, -7.91518, 0.98541, 149.45812, -5.86317, -1.14407)
+    f = fr.frame(fr.bases(pose, seed=12), seed=12)
+    (lab,) = [lab for lab in f.labels["leds"] if lab["visible"] and lab["pixel"] is not None
+              and lab["pixel"][0] > 990 and lab["pixel"][1] > 740]
+    assert not lab["fully_visible"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        obs = v.detect_leds(f.codes)
+    d = min(math.hypot(lab["pixel"][0] - o.center_px[0], lab["pixel"][1] - o.center_px[1]) for o in obs)
+    assert d < 5.0, d
