@@ -137,7 +137,8 @@ def axis_variation(grey: np.ndarray) -> tuple[float, float]:
     g = grey if grey.dtype in (np.uint8, np.uint16, np.float32) else grey.astype(np.float32)
     if g.shape[0] < 2 or g.shape[1] < 2:
         return 0.0, 0.0
-    # Integer sums are exact in 32 bits (255 x 2^23 pixels) and several times faster.
+    # Each sum runs over one line or column: exact in 32-bit integers (16-bit values, up to
+    # 32768 px a line) and several times faster than float64.
     depth = cv2.CV_32F if g.dtype == np.float32 else cv2.CV_32S
     pv = cv2.reduce(g, 1, cv2.REDUCE_SUM, dtype=depth)
     pu = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=depth)
