@@ -294,8 +294,8 @@ def _noise_threshold(s, full, peak):
     return bg, sigma, bg + max(8.0 * sigma, floor), floor
 
 
-def _reduced_threshold(R):
-    """Least search threshold on the reduced copy ``R`` (image units): its darkest
+def _reduced_threshold(R, peak):
+    """Least search threshold on the reduced copy ``R`` (image units; ``peak``: its maximum): its darkest
     tenth, ``p10``, plus 7 of its own noise sigmas, at most a third of the way to its
     peak. The sigma is that of neighbour differences along its lines (1.4826 times
     their median absolute value, over sqrt 2): smooth gradients, lit walls and the
@@ -318,7 +318,6 @@ def _reduced_threshold(R):
     lev = np.sort(rows.ravel())
     p10 = float(lev[int(0.10 * (lev.size - 1))])
     sigma = 1.4826 * float(d[d.size // 2]) / math.sqrt(2.0) if d.size else 0.0
-    peak = float(cv2.minMaxLoc(R)[1])
     return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
 
 
@@ -439,7 +438,8 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
         return []
     s = reduction_factor(H, W, d_min)
     R = frame.reduced(s)
-    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full, float(cv2.minMaxLoc(R)[1]))
+    peak_r = float(cv2.minMaxLoc(R)[1])
+    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full, peak_r)
     if threshold is not None:
         thr = thr_user
         floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
@@ -448,7 +448,7 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     # level (and the noise by s): search the reduced copy at a lower threshold.
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
     if s > 1 and threshold is None:
-        thr_r = max(thr_r, _reduced_threshold(R))
+        thr_r = max(thr_r, _reduced_threshold(R, peak_r))
     counts = {}
     blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
     budget = WorkBudget(work_limit(H, W))
