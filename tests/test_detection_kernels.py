@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vlp_sim.vlp import disc_kernels, profile_kernels, stripes
+from vlp_sim.vlp import disc_kernels, frame_kernels, profile_kernels, stripes
 from vlp_sim.vlp.candidates import Frame
 
 
@@ -30,9 +30,57 @@ def test_reduced_copy_is_the_area_average(shape):
     assert np.array_equal(Frame(img).reduced(8), a)
 
 
+@pytest.mark.parametrize("shape", [(1536, 2048), (768, 1024), (1537, 2056), (9, 8), (5, 8), (3, 24)])
+def test_reduced_copy_in_words_is_the_cascade(shape):
+    # frame_kernels.halve_u8 (2 or 3 levels on 64-bit words) against OpenCV's halvings,
+    # for every reduction factor, on an aligned frame and on an unaligned view.
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    view = rng.integers(0, 256, (shape[0], shape[1] + 3), dtype=np.uint8)[:, 3:]
+    for frame in (img, view):
+        a = np.ascontiguousarray(frame)
+        for s in (2, 4, 8, 16):
+            if a.shape[0] < 2 or a.shape[1] < 2:
+                break
+            h, w = a.shape[0] // 2, a.shape[1] // 2
+            a = cv2.resize(a[:2 * h, :2 * w], (w, h), interpolation=cv2.INTER_AREA)
+            assert np.array_equal(Frame(frame).reduced(s), a), (shape, s)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_histogram_levels_are_the_sorted_ones(seed):
+    # Order statistics of 8-bit values from histograms (frame_kernels.sample_levels,
+    # reduced_levels, window_levels) against np.partition / np.sort.
+    rng = np.random.default_rng(seed)
+    for shape in [(1536, 2048), (37, 5), (1, 9), (6, 1), (200, 300)]:
+        img = (rng.integers(0, 4, shape) * rng.integers(0, 80)).astype(np.uint8) if seed == 2 else \
+            rng.integers(0, 256, shape, dtype=np.uint8)
+        step = Frame(img).sample_step()
+        smp = img[::step, ::step].ravel()
+        n = smp.size
+        want = [float(np.partition(smp, int(q * (n - 1)))[int(q * (n - 1))]) for q in (0.05, 0.3, 0.5, 0.75, 0.9)]
+        assert frame_kernels.sample_levels(img, step).tolist() == want
+        st = max(1, -(-img.shape[0] * img.shape[1] // 2048))
+        rows = img[st // 2::st].astype(np.float32)
+        d = np.sort(np.abs(rows[:, 1:] - rows[:, :-1]).ravel())
+        lev = np.sort(rows.ravel())
+        assert frame_kernels.reduced_levels(img, st) == (float(lev[int(0.1 * (lev.size - 1))]),
+                                                         float(d[d.size // 2]) if d.size else -1.0)
+        if min(shape) < 2:
+            continue
+        for inside in [(True,) * 4, (False, True, True, False), (False,) * 4]:
+            ring = np.concatenate((img[0], img[-1], img[:, 0], img[:, -1])).astype(np.float32)
+            sides = [a for a, ok in zip((img[0], img[-1], img[:, 0], img[:, -1]), inside) if ok]
+            inner = np.concatenate(sides).astype(np.float32) if sides else ring[:1]
+            got = frame_kernels.window_levels(img, -1.0, np.array(inside))
+            assert got == (float(img.max()), float(np.sort(ring)[ring.size // 2]),
+                           float(np.sort(inner)[inner.size // 2]), float(np.sort(inner)[(3 * inner.size) // 4]))
+        assert math.isnan(frame_kernels.window_levels(img, 255.0, np.array((True,) * 4))[1])
+
+
 def _line_runs_reference(binary):
     """(line, label, first, last, count) per (component, line), by (label, line)."""
-    n, lab = cv2.connectedComponents(binary, connectivity=8)
+    n, lab = cv2.connectedComponentsWithAlgorithm(binary, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
     out = []
     for k in range(1, n):
         for y in np.flatnonzero((lab == k).any(1)):
@@ -42,14 +90,51 @@ def _line_runs_reference(binary):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_line_runs_match_connected_components(seed):
+def test_peel_labels_and_bands_as_connected_components(seed):
+    # The fused peel (threshold, 8-connected labels numbered as OpenCV numbers them, runs,
+    # chord ends) against cv2.connectedComponents and the bands kernel on its runs.
     rng = np.random.default_rng(seed)
-    binary = (cv2.blur(rng.random((60, 80)).astype(np.float32), (5, 5)) > 0.55).astype(np.uint8)
-    pts = cv2.findNonZero(binary).reshape(-1, 2)
-    bx, by, bw, bh = cv2.boundingRect(pts)
-    _, lab = cv2.connectedComponents(np.ascontiguousarray(binary[by:by + bh, bx:bx + bw]), connectivity=8)
-    got = disc_kernels.line_runs(pts, lab.astype(np.int32).ravel(), bx, by, bw, binary.shape[0])
-    assert np.array_equal(got, _line_runs_reference(binary))
+    for trial in range(60):
+        h, w = int(rng.integers(2, 90)), int(rng.integers(3, 90))
+        roi = cv2.blur(rng.random((h, w)).astype(np.float32) * 200, (int(rng.integers(1, 6)),) * 2)
+        level = np.float32(rng.uniform(roi.min(), roi.max()))
+        use_free = trial % 2 == 1
+        free = (rng.random((h, w)) > 0.2).astype(np.uint8) if use_free else np.ones((h, w), np.uint8)
+        binary = (roi > level).astype(np.uint8) & free
+        S = cv2.integral(roi, sdepth=cv2.CV_64F)
+        bg = float(np.median(roi))
+        got_free = free.copy()
+        status, n_px, *got = frame_kernels.peel(roi, level, got_free, use_free, 0, 2048, S, bg, True, False,
+                                                0.5 * w, 0.5 * h, 1e9, 4)
+        assert n_px == int(binary.sum())
+        if n_px == 0:
+            assert status == 0
+            continue
+        assert np.array_equal(got_free, free & (1 - binary))
+        if n_px < 3:
+            assert status == 4
+            continue
+        assert status == 3
+        pts = cv2.findNonZero(binary).reshape(-1, 2)
+        bx, by, bw, bh = cv2.boundingRect(pts)
+        ref = _line_runs_reference(binary[by:by + bh, bx:bx + bw])
+        ref[0] += by
+        ref[2:4] += bx
+        want = disc_kernels.bands(roi, S, bg, *ref, True, False, 0.5 * w, 0.5 * h, 1e9, 4)
+        for g, r in zip(got, want):
+            assert np.array_equal(g, r, equal_nan=True)
+
+
+def test_peel_stops_on_few_pixels_and_on_texture():
+    roi = np.zeros((40, 40), np.float32)
+    roi[10, 10:14] = 100.0
+    free = np.ones((40, 40), np.uint8)
+    S = cv2.integral(roi, sdepth=cv2.CV_64F)
+    args = (S, 0.0, True, True, 20.0, 20.0, 1e9, 4)
+    assert frame_kernels.peel(roi, np.float32(50), free, False, 6, 2048, *args)[:2] == (1, 4)
+    assert free.all()   # nothing changed
+    roi[::2, ::2] = 100.0   # 400 isolated pixels: more components than allowed
+    assert frame_kernels.peel(roi, np.float32(50), free, False, 0, 100, *args)[0] == 2
 
 
 def test_circle_fits_recover_a_circle():

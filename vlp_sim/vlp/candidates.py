@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
+from . import frame_kernels
 from .envelope import MAX_ASPECT, axis_gradients, axis_variation
 
 __all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large", "MAX_BLOBS"]
@@ -123,9 +124,13 @@ class Frame:
             return a
         return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2GRAY)
 
+    def sample_step(self, n: int = 2000) -> int:
+        """Grid step (px) of :meth:`sample`."""
+        return max(1, int(math.sqrt(self.H * self.W / float(n))))
+
     def sample(self, n: int = 2000) -> np.ndarray:
         """About ``n`` grey pixels on a regular grid (for noise statistics)."""
-        step = max(1, int(math.sqrt(self.H * self.W / float(n))))
+        step = self.sample_step(n)
         return self._grey(self.img[::step, ::step])
 
     def crop_grey(self, v0: int, v1: int, u0: int, u1: int, native: bool = False) -> np.ndarray:
@@ -141,6 +146,11 @@ class Frame:
     def reduced(self, s: int) -> np.ndarray:
         """Grey copy averaged down by ``s`` (a power of two; 1 = the grey frame itself)."""
         a = self.img
+        n = 3 if s >= 8 else 2
+        if s >= 4 and frame_kernels.swar_ok(a, n):
+            # Two or three levels in one read of the frame (same bits as the cascade below).
+            a = frame_kernels.halve_u8(a, n)
+            s >>= n
         # At exactly half size OpenCV's 8-bit bilinear resize weighs each 2 x 2 block
         # 1/4 in 11-bit fixed point: (sum + 2) >> 2, the area average bit for bit, and
         # about a fifth faster on grey frames (not so for 16-bit and float, which keep

@@ -40,7 +40,7 @@ import math
 import cv2
 import numpy as np
 
-from . import envelope
+from . import envelope, frame_kernels
 from .candidates import split_large
 from .disc import analyse_window, merge_boxes
 from .stripes import measure_stripes
@@ -362,31 +362,41 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         native = cv2.transpose(np.ascontiguousarray(native))
     if native.shape[0] < 2 or native.shape[1] < 3:
         return []
-    peak = float(cv2.minMaxLoc(native)[1]) if native.flags.c_contiguous or roll_rows else float(native.max())
-    if not peak > thr:
-        return []
-    roi = np.ascontiguousarray(native, dtype=np.float32)
-    ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
-    k50, k75 = ring.size // 2, (3 * ring.size) // 4
-    part = np.partition(ring, (k50, k75))
-    bg = float(part[k50])
-    # The window's own noise from its border's upper spread (the frame's estimate misses
-    # noise clipped at black), on the sides inside the image (an LED cut by the image
-    # edge lies on that side): a peak within 5 sigma (10^4 pixels' noise reaches ~4) is
-    # noise, not light for another peel or an unexplained luminaire.
-    sides = [a for a, inside in ((roi[0], r0 > 0), (roi[-1], r1 < shape_rf[0]), (roi[:, 0], c0 > 0),
-                                 (roi[:, -1], c1 < shape_rf[1])) if inside]
-    if len(sides) < 4:
-        inner = np.concatenate(sides) if sides else ring[:1]
-        k50, k75 = inner.size // 2, (3 * inner.size) // 4
-        part = np.partition(inner, (k50, k75))
-    noise_floor = 5.0 * (float(part[k75]) - float(part[k50])) / 0.674
-    # Line sums are differences of the window's integral: exact in 32-bit integers for
-    # 8-bit windows (the cheapest), in float64 otherwise.
+    # The background is the median of the window's border ring. The window's own noise
+    # comes from the upper spread of its border (the frame's estimate misses noise
+    # clipped at black), on the sides inside the image (an LED cut by the image edge lies
+    # on that side): a peak within 5 sigma (10^4 pixels' noise reaches ~4) is noise, not
+    # light for another peel or an unexplained luminaire. Line sums are differences of
+    # the window's integral: exact in 32-bit integers for 8-bit windows (the cheapest),
+    # in float64 otherwise.
+    inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
     if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
-        S = cv2.integral(np.ascontiguousarray(native), sdepth=cv2.CV_32S)
+        # The levels in one compiled pass (frame_kernels.window_levels: the same values);
+        # the sharp-disc path reads the 8-bit pixels themselves, and a float copy is made
+        # only for the envelope path.
+        peak, bg, p50, p75 = frame_kernels.window_levels(native, float(thr), np.array(inside))
+        if not peak > thr:
+            return []
+        # (One contiguous copy: the kernels' loops vectorise on it.)
+        roi = np.ascontiguousarray(native)
+        S = cv2.integral(roi, sdepth=cv2.CV_32S)
     else:
+        peak = float(cv2.minMaxLoc(native)[1]) if native.flags.c_contiguous or roll_rows else float(native.max())
+        if not peak > thr:
+            return []
+        roi = np.ascontiguousarray(native, dtype=np.float32)
+        ring = np.concatenate((roi[0], roi[-1], roi[:, 0], roi[:, -1]))
+        k50, k75 = ring.size // 2, (3 * ring.size) // 4
+        part = np.partition(ring, (k50, k75))
+        bg = float(part[k50])
+        sides = [a for a, ok in zip((roi[0], roi[-1], roi[:, 0], roi[:, -1]), inside) if ok]
+        if len(sides) < 4:
+            inner = np.concatenate(sides) if sides else ring[:1]
+            k50, k75 = inner.size // 2, (3 * inner.size) // 4
+            part = np.partition(inner, (k50, k75))
+        p50, p75 = float(part[k50]), float(part[k75])
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
+    noise_floor = 5.0 * (p75 - p50) / 0.674
     info = {}
     discs = analyse_window(roi, (r0, c0), shape_rf, max(floor, noise_floor), d_min, d_max, bg, S, peak, budget, info)
     for m in discs:
@@ -398,6 +408,8 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         # envelope path would find the same LEDs, less precisely.
         return discs
     refused = budget.refused if budget is not None else 0
+    if roi.dtype != np.float32:
+        roi = roi.astype(np.float32)
     lums = envelope.analyse_window(roi, bg, sigma, floor, p_max=p_max, d_min=d_min, d_max=d_max,
                                     edge_valid=(c0 > 0, c1 < shape_rf[1]), budget=budget)
     # The work cap stopped the envelope pass: what it did not see may hold luminaires whose

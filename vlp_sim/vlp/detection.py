@@ -83,7 +83,7 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
-from . import combine, envelope, stripes
+from . import combine, envelope, frame_kernels, stripes
 from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
 from .disc import MAX_DARK_GAP
 
@@ -272,14 +272,20 @@ class LedObservation:
         raise VlpSimError(f"features: kind must be 'paper' or 'extended', got {kind!r}")
 
 
-def _noise_threshold(s, full, peak):
+def _noise_threshold(frame, peak):
     """Background level, noise sigma, candidate threshold and least LED level (image units)
-    from a sparse grey sample ``s`` and the reduced frame's ``peak``."""
-    s = s.ravel()
-    n = s.size
-    k5, k30, k50, k75, k90 = (int(q * (n - 1)) for q in (0.05, 0.30, 0.50, 0.75, 0.90))
-    part = np.partition(s, (k5, k30, k50, k75, k90))
-    p5, p30, p50, p75, p90 = (float(part[k]) for k in (k5, k30, k50, k75, k90))
+    from a sparse grey sample of ``frame`` (:meth:`Frame.sample`) and the reduced frame's
+    ``peak``."""
+    full = frame.full
+    if frame.img.ndim == 2 and frame.img.dtype == np.uint8:
+        # The same order statistics, from a histogram (8-bit values).
+        p5, p30, p50, p75, p90 = frame_kernels.sample_levels(frame.img, frame.sample_step()).tolist()
+    else:
+        s = frame.sample().ravel()
+        n = s.size
+        k5, k30, k50, k75, k90 = (int(q * (n - 1)) for q in (0.05, 0.30, 0.50, 0.75, 0.90))
+        part = np.partition(s, (k5, k30, k50, k75, k90))
+        p5, p30, p50, p75, p90 = (float(part[k]) for k in (k5, k30, k50, k75, k90))
     # A low percentile, not the median: a large LED may cover most of a small frame.
     bg = p30
     sigma = (p30 - p5) / 1.12
@@ -311,6 +317,11 @@ def _reduced_threshold(R, peak):
     """
     # ~2000 pixels on evenly spaced whole lines (differences need neighbours).
     step = max(1, -(-R.shape[0] * R.shape[1] // 2048))
+    if R.dtype == np.uint8:
+        # The same order statistics, from histograms (8-bit values and differences).
+        p10, dmed = frame_kernels.reduced_levels(R, step)
+        sigma = 1.4826 * dmed / math.sqrt(2.0) if dmed >= 0 else 0.0
+        return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
     rows = R[step // 2::step].astype(np.float32)
     # (Sorting ~2000 float32 values is faster than np.partition, which slows down on
     # the many equal values of a dark background.)
@@ -439,7 +450,7 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     s = reduction_factor(H, W, d_min)
     R = frame.reduced(s)
     peak_r = float(cv2.minMaxLoc(R)[1])
-    bg, sigma, thr, floor = _noise_threshold(frame.sample(), frame.full, peak_r)
+    bg, sigma, thr, floor = _noise_threshold(frame, peak_r)
     if threshold is not None:
         thr = thr_user
         floor = max(min(floor, 0.5 * (thr - bg)), 0.0)

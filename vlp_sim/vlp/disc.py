@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from . import disc_kernels as kernels
-from . import profile_kernels
+from . import frame_kernels, profile_kernels
 
 __all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
@@ -85,53 +85,37 @@ def _chords(shape, rows: np.ndarray):
 class _Bands:
     """The bright bands of one window (components above half its bright level).
 
-    Per band ``k``: ``top``, ``bottom``, ``left``, ``right`` (window px; lists, and
-    the rows of the (4, n) array ``extent``), ``touch`` (reaches the image border) and
-    ``mom[k]`` (Kasa moments of its valid edge points); ``n`` bands kept of ``n_all``
-    found. Per edge point (two per line, left then right): the rows of the (4, 2 L)
+    Per band ``k``: top, bottom, left and right (window px; the rows of the (4, n)
+    array ``extent``) and ``mom[k]`` (Kasa moments of its valid edge points); ``n``
+    bands kept of ``n_all`` found; ``edge_valid``, False where the window's left / right
+    side is the image border. Per edge point (two per line, left then right): the rows of the (4, 2 L)
     array ``ends``, x and y (px), rim slope (fraction of the line level per px) and
     line level above background; and ``ok``, ``band``.
     """
 
-    __slots__ = ("top", "bottom", "left", "right", "touch", "ok", "band", "n", "n_all", "ends", "mom", "extent")
+    __slots__ = ("edge_valid", "ok", "band", "n", "n_all", "ends", "mom", "extent")
 
 
-def _line_runs(binary):
-    """Bright runs line by line and the number of set pixels: a (5, M) array of rows
-    (line, label, first, last, pixels), one column per (component, line), sorted by
-    component then line; None when nothing is set, or when there are more than
-    :data:`MAX_BANDS` components (texture, not LEDs).
-
-    Components are ``cv2.connectedComponents`` labels (8-connectivity); a run spans a
-    component's first to last pixel on the line (:func:`vlp_sim.vlp.disc_kernels.line_runs`).
-    """
-    pts = cv2.findNonZero(binary)
-    if pts is None:
-        return None
-    pts = pts.reshape(-1, 2)
-    # Components of the set pixels' bounding box only (an LED covers a fraction of
-    # its window).
-    bx, by, bw, bh = cv2.boundingRect(pts)
-    n_lab, lab = cv2.connectedComponentsWithAlgorithm(np.ascontiguousarray(binary[by:by + bh, bx:bx + bw]), 8,
-                                                      cv2.CV_32S, cv2.CCL_SPAGHETTI)
-    if n_lab - 1 > MAX_BANDS:
-        return None
-    return kernels.line_runs(pts, lab.ravel(), bx, by, bw, binary.shape[0]), pts.shape[0]
-
-
-def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
-    """Sub-pixel chord ends of every component's runs (:func:`_line_runs`), line by line, in one pass.
+def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf, min_px=6):
+    """One peel: the pixels above ``level`` (where ``free``, when ``use_free``), their
+    8-connected components, and the sub-pixel chord ends of every component's lines
+    (:func:`vlp_sim.vlp.frame_kernels.peel`, in one pass).
 
     Parameters
     ----------
-    roi : (h, w) float32
+    roi : (h, w) float32 or uint8
         The window (rolling frame).
     S : (h + 1, w + 1) int32 or float64
         ``cv2.integral`` of ``roi`` (line sums are differences of it).
     bg : float
         Background level of the window.
-    runs : tuple of arrays
-        From :func:`_line_runs`.
+    level : float
+        Band threshold (image units).
+    free : (h, w) uint8
+        1 where no band or found disc explains the pixel yet; the set pixels are
+        cleared in it once they are measured.
+    use_free : bool
+        Whether only ``free`` pixels count (every peel after the first).
     edge_valid : (bool, bool)
         False where the window's left / right side is the image border (a crossing
         found there is the border, not the LED's rim).
@@ -139,32 +123,31 @@ def _bands(roi, S, bg, runs, edge_valid, origin, d_max=math.inf):
         Point (x, y) the moments are taken about (keeps them well conditioned).
     d_max : float
         Largest disc diameter (px).
+    min_px : int
+        Fewer set pixels than this: status 1, ``free`` unchanged.
 
     Returns
     -------
-    _Bands or None
-        None when no band is left after specks (fewer than 3 pixels or 2 columns) and
-        bands that cannot be part of a disc (filling under 40 % of their box, or
-        larger than ``d_max``: texture and lit surfaces, left to the envelope path)
-        are dropped. Each line's ends are where it first falls under its own half
-        level, walking up to :data:`_WALK` pixels out from the run (short or blurred
-        lines sit below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
+    (status, n_px, _Bands or None)
+        ``status`` as :func:`vlp_sim.vlp.frame_kernels.peel`'s; ``n_px`` the set pixels. The bands are None unless status
+        is 3 and a band is left after specks (fewer than 3 pixels or 2 columns) and
+        bands that cannot be part of a disc (filling under 40 % of their box, or larger
+        than ``d_max``: texture and lit surfaces, left to the envelope path) are
+        dropped. Each line's ends are where it first falls under its own half level,
+        walking up to :data:`_WALK` pixels out from the run (short or blurred lines sit
+        below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
     """
-    rows, labs, jl, jr, cnt = runs
-    n_all, extent, ends, ok, band, mom = kernels.bands(
-        roi, S, float(bg), rows, labs, jl, jr, cnt, bool(edge_valid[0]), bool(edge_valid[1]),
-        float(origin[0]), float(origin[1]), float(d_max), _WALK)
-    if extent.shape[1] == 0:
-        return None
+    status, n_px, n_all, extent, ends, ok, band, mom = frame_kernels.peel(
+        roi, np.float32(level), free, bool(use_free), int(min_px), MAX_BANDS, S, float(bg), bool(edge_valid[0]),
+        bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK)
+    if status != 3 or extent.shape[1] == 0:
+        return status, n_px, None
     B = _Bands()
     B.n, B.n_all = extent.shape[1], n_all
     B.ends, B.extent = ends, extent
     B.ok, B.band, B.mom = ok, band, mom
-    B.top, B.bottom, B.left, B.right = extent.tolist()
-    W = roi.shape[1]
-    B.touch = [bool((not edge_valid[0] and l_ <= 0) or (not edge_valid[1] and h_ >= W - 1))
-               for l_, h_ in zip(B.left, B.right)]
-    return B
+    B.edge_valid = edge_valid
+    return status, n_px, B
 
 
 # ------------------------------------------------------------------ one window
@@ -198,41 +181,26 @@ def _group_bands(B, max_groups: int = 32, budget=None):
 
 def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
-    xya, mom, med_slope = kernels.group_points(B.ends, B.ok, B.band, B.mom, np.asarray(idx, np.int64))
-    x, y = xya[0], xya[1]
-    if x.size < 4:
-        return None
-    # Rim width (px, ~1.5 for a sharp antialiased disc, ~2.5 sigma under Gaussian
-    # optical blur): a reflection or a lit wall ramps over much of its radius.
-    edge_w = 1.0 / max(med_slope, 1e-6)
     H, W = roi.shape
-    top, bottom = min(B.top[i] for i in idx), max(B.bottom[i] for i in idx)
-    left, right = min(B.left[i] for i in idx), max(B.right[i] for i in idx)
-    widest = max(B.right[i] - B.left[i] + 1 for i in idx)
+    # The circle fit and, unless an ellipse is to be tried, the stripes, in one call
+    # (frame_kernels.fit_group): a group's ends (their rim width: px, ~1.5 for a sharp
+    # antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit
+    # wall ramps over much of its radius), Kasa then Gauss-Newton. One thin band does
+    # not fix the curvature: its widest chord is taken as the diameter through its
+    # middle (``fitted`` False), and the confidence says so. Under optical blur along
+    # the rolling axis each line mixes with its neighbours, so lines on a stripe's ramp
+    # see the chords of the brighter lines next to them: only the lines near full level
+    # are fitted when there are enough of them.
+    (status, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch_any, fitted, cx, cy, r, rms, gain,
+     *prof) = frame_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
+                                      float(origin[0]), float(origin[1]), _BLURRED, bool(B.edge_valid[0]),
+                                      bool(B.edge_valid[1]), S, W, H, float(d_min), float(d_max), float(bg))
+    if status in (0, 1, 4, 5):
+        return None
     span = bottom - top + 1
-    cx, cy, r, rms = kernels.kasa(mom)
-    fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
-    if not fitted:
-        # One thin band does not fix the curvature: take its widest chord as the
-        # diameter through its middle, and say so in the confidence.
-        cx, cy, r = 0.5 * (left + right), 0.5 * (top + bottom), 0.5 * widest
-        rms, gain, geom_q = 0.0, math.inf, 0.2
-    else:
-        iters = 1
-        if edge_w > _BLURRED:
-            # Optical blur along the rolling axis mixes each line with its neighbours,
-            # so lines on a stripe's ramp see the chords of the brighter lines next to
-            # them: fit the lines near full level when there are enough of them.
-            amp = xya[2]
-            strong = amp >= 0.9 * float(amp.max())
-            if strong.sum() >= max(8, 0.5 * x.size):
-                x, y, iters = x[strong], y[strong], 2
-        cx, cy, r, rms, gain = kernels.refine_circle(x, y, cx + origin[0], cy + origin[1], r, iters)
-        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rms) and r > 0):
-            return None
     shape = ("circle", cx, cy, r)
     a_ax = b_ax = ext_c = ext_r = r
-    if fitted and rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
+    if status == 3:
         # A tilted camera sees an ellipse; take it only when it clearly fits better.
         el = _fit_ellipse(x, y)
         if el is not None:
@@ -249,36 +217,32 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
         # A short arc (most of the disc in a dark stripe) magnifies both.
         centre_se = gain * max(rms, 0.05 + 0.05 * max(edge_w - _BLURRED, 0.0))
         geom_q = 1.0 / (1.0 + (centre_se / 0.25) ** 2)
-    if not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r):
-        return None
-
-    if edge_w > max(6.0, 0.35 * r):
-        return None  # a specular reflection, or a wall lit (and striped) by an LED
+    else:
+        geom_q = 0.2
+    if status == 3:
+        if not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r):
+            return None
+        if edge_w > max(6.0, 0.35 * r):
+            return None  # a specular reflection, or a wall lit (and striped) by an LED
+        # On-fraction profile across the disc: mean of the pixels wholly inside the disc
+        # on each line. Near the top and bottom the rim is nearly parallel to the lines
+        # and cuts through the pixels, so take the narrower chord of the line's two
+        # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
+        if shape[0] == "circle":
+            prof = profile_kernels.circle_stripes(S, W, H, cx, cy, r, ext_r, float(bg))
+        else:
+            prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
+            npr = prow.size
+            xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
+            prof = profile_kernels.chord_stripes(
+                S, W, prow, np.maximum(xl[:npr], xl[npr:]), np.minimum(xr[:npr], xr[npr:]), float(bg))
+    else:
+        prof = prof[:3] + [True] + prof[3:]
+    vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = prof
     sharp_lim = max(3.0, 0.2 * r)
     sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) ** 2
-
-    # On-fraction profile across the disc: mean of the pixels wholly inside the disc
-    # on each line. Near the top and bottom the rim is nearly parallel to the lines
-    # and cuts through the pixels, so take the narrower chord of the line's two
-    # borders (v -/+ 0.5) and stay a pixel inside it (also clears optical blur).
-    if shape[0] == "circle":
-        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.circle_stripes(
-            S, W, H, cx, cy, r, ext_r, float(bg))
-    else:
-        prow = np.arange(max(int(math.ceil(cy - ext_r)), 0), min(int(math.floor(cy + ext_r)), H - 1) + 1)
-        npr = prow.size
-        xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
-        vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.chord_stripes(
-            S, W, prow, np.maximum(xl[:npr], xl[npr:]), np.minimum(xr[:npr], xr[npr:]), float(bg))
     if not ok:
         return None   # no line inside the disc, or nothing above the background
-    # Bright stripes: runs of lines covered by the group's bands (caps included).
-    spans = sorted((B.top[i], B.bottom[i]) for i in idx)
-    n_bright, end = 0, -10
-    for t0, t1 in spans:
-        if t0 > end + 1:
-            n_bright += 1
-        end = max(end, t1)
     duty = Wd / P if math.isfinite(Wd) else n_on / lev.size
     if not math.isfinite(P):
         P = 0.0
@@ -302,7 +266,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     r0, c0 = box
     Hi, Wi = img_shape
     gcx, gcy = cx + c0, cy + r0
-    touch = any(B.touch[i] for i in idx) or (r0 == 0 and top == 0) or (r0 + H == Hi and bottom == H - 1)
+    touch = touch_any or (r0 == 0 and top == 0) or (r0 + H == Hi and bottom == H - 1)
     # The disc itself may run off the image where its rim lies in a dark stripe.
     touch = bool(touch or gcx - ext_c < -1.0 or gcx + ext_c > Wi or gcy - ext_r < -1.0 or gcy + ext_r > Hi)
     if touch:
@@ -316,7 +280,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
 
 
 def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None):
-    """All sharp discs in one candidate window ``roi`` (float32, rolling frame) at ``box`` (r0, c0).
+    """All sharp discs in one candidate window ``roi`` (float32, or uint8; rolling frame) at ``box`` (r0, c0).
 
     ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
     are computed when not given. ``budget`` (an object with ``take(cost) -> bool``,
@@ -350,36 +314,27 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             if info is not None and clean and free is not None:
                 info["rest_peak"] = float(peak)
             break
-        binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
-        if free is not None:
-            binary = binary & free
-        if peak - bg > floor and cv2.countNonZero(binary) < 6:
-            # A few hot pixels set the maximum; along a line the LED is uniform, so a
-            # 1 x 5 mean finds its level without smearing the stripes.
-            sm = cv2.blur(roi, (5, 1)) if W >= 5 else roi
-            peak = float(sm.max()) if free is None else cv2.minMaxLoc(sm, free)[1]
-            binary = (roi > bg + 0.5 * (peak - bg)).view(np.uint8)
-            if free is not None:
-                binary = binary & free
-        if peak - bg <= floor:
-            break
+        use_free = free is not None
+        if free is None:
+            free = np.ones((H, W), np.uint8)
+        status, n_px, B = _bands(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_max)
+        if status in (0, 1):
+            # Fewer than 6 pixels: a few hot pixels set the maximum; along a line the
+            # LED is uniform, so a 1 x 5 mean finds its level without smearing the stripes.
+            sm = cv2.blur(roi.astype(np.float32, copy=False), (5, 1)) if W >= 5 else roi
+            peak = float(sm.max()) if not use_free else cv2.minMaxLoc(sm, free)[1]
+            if peak - bg <= floor or (first is not None and peak - bg < _PEEL_FRACTION * first):
+                # (What is left is light the LEDs throw on walls next to them, up to ~10 %
+                # of their level, not another LED.)
+                break
+            status, n_px, B = _bands(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin,
+                                     d_max, min_px=0)
         if first is None:
             first = peak - bg
-        elif peak - bg < _PEEL_FRACTION * first:
-            # What is left is light the LEDs throw on walls next to them (up to ~10 %
-            # of their level), not another LED.
-            break
-        lr = _line_runs(binary)
-        if lr is None:
-            break
-        runs, n_px = lr
-        free = 1 - binary if free is None else free & (1 - binary)
-        if n_px < 3:
-            clean = False
-            continue
-        B = _bands(roi, S, bg, runs, edge_valid, origin, d_max)
+        if status in (0, 2):
+            break   # nothing set, or texture (more than MAX_BANDS components)
         if B is None:
-            clean = False
+            clean = False   # fewer than 3 pixels, or no band left
             continue
         if B.n != B.n_all:
             clean = False   # specks dropped: bright pixels no disc will explain

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["JIT", "line_runs", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse",
+__all__ = ["JIT", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse",
            "ellipse_extent", "group_bands"]
 
 #: Numba options of every kernel: cached on disk, GIL released, NumPy's error model
@@ -30,90 +30,21 @@ JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @njit(**JIT)
-def line_runs(pts, lab, bx, by, bw, H):
-    """Per (component, line): first and last pixel and pixel count of its runs.
-
-    Parameters
-    ----------
-    pts : (N, 2) int32
-        Set pixels (x, y) in raster order (``cv2.findNonZero``).
-    lab : (h * w,) int32
-        Flattened ``cv2.connectedComponents`` labels of the pixels' bounding box,
-        whose top-left corner is (``bx``, ``by``) and width ``bw``.
-    H : int
-        Lines of the window.
-
-    Returns
-    -------
-    (5, M) int64
-        Rows: line, label, first pixel, last pixel, pixel count; sorted by (label,
-        line). (One array: every array a kernel returns costs a few microseconds.)
-    """
-    xs, ys = pts[:, 0], pts[:, 1]
-    n = xs.size
-    # Pixel runs: consecutive pixels of a line.
-    n_runs = 1
-    for i in range(1, n):
-        if xs[i] - xs[i - 1] != 1 or ys[i] != ys[i - 1]:
-            n_runs += 1
-    key = np.empty(n_runs, np.int64)
-    rx0 = np.empty(n_runs, np.int64)
-    rx1 = np.empty(n_runs, np.int64)
-    rn = np.empty(n_runs, np.int64)
-    j = 0
-    start = 0
-    for i in range(1, n + 1):
-        if i == n or xs[i] - xs[i - 1] != 1 or ys[i] != ys[i - 1]:
-            y = np.int64(ys[start])
-            x0 = np.int64(xs[start])
-            key[j] = np.int64(lab[(y - by) * bw + (x0 - bx)]) * H + y
-            rx0[j] = x0
-            rx1[j] = xs[i - 1]
-            rn[j] = i - start
-            j += 1
-            start = i
-    increasing = True
-    decreasing = False
-    for i in range(1, n_runs):
-        if key[i] <= key[i - 1]:
-            increasing = False
-            if key[i] < key[i - 1]:
-                decreasing = True
-    if decreasing:
-        # Components sharing lines: sort by (label, line), raster order kept within each.
-        order = np.argsort(key, kind="mergesort")
-        key, rx0, rx1, rn = key[order], rx0[order], rx1[order], rn[order]
-    if not increasing:
-        # Several runs of one component on a line: first to last pixel, all pixels.
-        m = 0
-        for i in range(n_runs):
-            if m > 0 and key[i] == key[m - 1]:
-                rx0[m - 1] = min(rx0[m - 1], rx0[i])
-                rx1[m - 1] = max(rx1[m - 1], rx1[i])
-                rn[m - 1] += rn[i]
-            else:
-                key[m], rx0[m], rx1[m], rn[m] = key[i], rx0[i], rx1[i], rn[i]
-                m += 1
-        key, rx0, rx1, rn = key[:m], rx0[:m], rx1[:m], rn[:m]
-    out = np.empty((5, key.size), np.int64)
-    out[0], out[1], out[2], out[3], out[4] = key % H, key // H, rx0, rx1, rn
-    return out
-
-
-@njit(**JIT)
 def bands(roi, S, bg, rows, labs, jl, jr, cnt, edge_left, edge_right, ox, oy, d_max, walk):
-    """Bands of the runs of :func:`line_runs` and the sub-pixel chord ends of their lines.
+    """Bands of a window's bright runs and the sub-pixel chord ends of their lines.
 
     Parameters
     ----------
-    roi : (h, w) float32
+    roi : (h, w) float32 or uint8
         The window.
     S : (h + 1, w + 1) int32 or float64
         Its ``cv2.integral``.
     bg : float
         Background level.
     rows, labs, jl, jr, cnt : int64 arrays
-        From :func:`line_runs`.
+        Per (component, line), sorted by (component, line): line, component label,
+        first and last pixel of the component on the line, its pixel count there
+        (:func:`vlp_sim.vlp.frame_kernels.peel`).
     edge_left, edge_right : bool
         False where the window's side is the image border.
     ox, oy : float
@@ -204,10 +135,10 @@ def bands(roi, S, bg, rows, labs, jl, jr, cnt, edge_left, edge_right, ox, oy, d_
                         break
                 co = jl[i] - kf if side == 0 else jr[i] + kf
                 inside = 0 <= co <= W - 1
-                vo = roi[r, min(max(co, 0), W - 1)]
+                vo = np.float32(roi[r, min(max(co, 0), W - 1)])
                 ci = (jl[i] - (kf - 1) if side == 0 else jr[i] + (kf - 1)) if kf >= 1 else (
                     jl[i] - walk if side == 0 else jr[i] + walk)
-                vi = roi[r, min(max(ci, 0), W - 1)]
+                vi = np.float32(roi[r, min(max(ci, 0), W - 1)])
                 good_end = kf >= 1 and inside and a2 > 0
                 if side == 0 and not edge_left:
                     good_end = good_end and co > 0

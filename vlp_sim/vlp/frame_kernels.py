@@ -1,0 +1,540 @@
+"""Compiled kernels of the search and of each window's set-up, for 8-bit grey frames (:mod:`vlp_sim.vlp.candidates`, :mod:`vlp_sim.vlp.combine`).
+
+Issue 12 asks for detection at the cost of a few ``cv2.threshold`` passes over the
+rig's 2048 x 1536 frame. The frame-wide steps cost most of it: OpenCV's 2 x 2
+halvings (three calls, ~1.4 passes), and the noise statistics (partial sorts of a
+few thousand samples, ~0.5 pass). Per window, the set-up (peak, float copy, border
+percentiles) and the first peel of the sharp-disc path (threshold, labels, runs, chord
+ends) were a dozen calls of a few microseconds each.
+
+Every kernel here gives the result of the OpenCV / NumPy code it replaces bit for bit
+(tests/test_detection_kernels.py holds them to it):
+
+- :func:`halve_u8` computes the cascade of rounded 2 x 2 means, ``(a + b + c + d + 2)
+  >> 2`` per level as ``cv2.resize`` does at exactly half size, on 64-bit words that
+  hold 8 pixels (the lanes never overflow: 4 x 255 + 2 < 2^16), so that 2 or 3 levels
+  cost about one read of the frame;
+- :func:`sample_levels` and :func:`reduced_levels` take order statistics of 8-bit
+  values from 256-bin histograms: the k-th smallest value is the k-th smallest, however
+  it is found;
+- :func:`window_levels` finds the window's peak and border percentiles in one pass;
+- :func:`peel` thresholds a window, labels the bright pixels' components as
+  ``cv2.connectedComponents`` numbers them, and measures their bands
+  (:func:`vlp_sim.vlp.disc_kernels.bands`), in one call;
+- :func:`fit_group` fits the circle of one group of bands and measures its stripes,
+  in one call.
+
+Numba options as in :mod:`vlp_sim.vlp.disc_kernels` (cached on disk, GIL released).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import disc_kernels, profile_kernels
+
+__all__ = ["halve_u8", "swar_ok", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group"]
+
+JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def swar_ok(a: np.ndarray, n: int) -> bool:
+    """Whether :func:`halve_u8` can take ``n`` levels of ``a`` reading it as 64-bit words:
+    2-D uint8, at least ``2^n`` lines, each line contiguous, starting on an 8-byte
+    boundary and a whole number of words wide."""
+    return (a.ndim == 2 and a.dtype == np.uint8 and a.shape[1] % 8 == 0 and a.shape[1] > 0
+            and a.shape[0] >= (1 << n) and a.strides[1] == 1 and a.strides[0] % 8 == 0
+            and a.ctypes.data % 8 == 0)
+
+
+def halve_u8(a: np.ndarray, n: int) -> np.ndarray:
+    """``n`` (2 or 3) successive rounded 2 x 2 means of an 8-bit frame (:func:`swar_ok`).
+
+    Returns
+    -------
+    (H >> n, W >> n) uint8
+        Equal to ``n`` calls of ``cv2.resize(a[:2 h, :2 w], (w, h))`` (INTER_LINEAR or
+        INTER_AREA at exactly half size), each on the previous result.
+    """
+    words = a.view(np.uint64)
+    return _halve3(words) if n == 3 else _halve2(words)
+
+
+@njit(**JIT)
+def _level1(r0, r1, out):
+    """Rounded 2 x 2 means of two lines of 64-bit words: 4 of them per word, in 16-bit lanes."""
+    m8 = np.uint64(0x00FF00FF00FF00FF)
+    c = np.uint64(0x0002000200020002)
+    k = np.uint64(0x3FFF3FFF3FFF3FFF)   # clears what the shift moves in from the next lane
+    eight = np.uint64(8)
+    two = np.uint64(2)
+    for j in range(out.size):
+        x = r0[j]
+        y = r1[j]
+        s = (x & m8) + ((x >> eight) & m8) + (y & m8) + ((y >> eight) & m8)
+        out[j] = ((s + c) >> two) & k
+
+
+@njit(**JIT)
+def _halve3(a64):
+    H, W8 = a64.shape
+    ho = H >> 3
+    out = np.empty((ho, W8), np.uint8)
+    m16 = np.uint64(0x0000FFFF0000FFFF)
+    m32 = np.uint64(0xFFFFFFFF)
+    c2 = np.uint64(0x0000000200000002)
+    k2 = np.uint64(0x3FFFFFFF3FFFFFFF)
+    two = np.uint64(2)
+    L1 = np.empty((4, W8), np.uint64)
+    L2 = np.empty((2, W8), np.uint64)
+    for i in range(ho):
+        b = i * 8
+        for k in range(4):
+            _level1(a64[b + 2 * k], a64[b + 2 * k + 1], L1[k])
+        for k in range(2):
+            l0 = L1[2 * k]
+            l1 = L1[2 * k + 1]
+            l2 = L2[k]
+            for j in range(W8):
+                s = l0[j] + l1[j]
+                s = (s & m16) + ((s >> np.uint64(16)) & m16)
+                l2[j] = ((s + c2) >> two) & k2
+        o = out[i]
+        l0 = L2[0]
+        l1 = L2[1]
+        for j in range(W8):
+            s = l0[j] + l1[j]
+            s = (s & m32) + (s >> np.uint64(32))
+            o[j] = np.uint8((s + two) >> two)
+    return out
+
+
+@njit(**JIT)
+def _halve2(a64):
+    H, W8 = a64.shape
+    ho = H >> 2
+    out = np.empty((ho, 2 * W8), np.uint8)
+    m16 = np.uint64(0x0000FFFF0000FFFF)
+    c2 = np.uint64(0x0000000200000002)
+    two = np.uint64(2)
+    L1 = np.empty((2, W8), np.uint64)
+    for i in range(ho):
+        b = i * 4
+        for k in range(2):
+            _level1(a64[b + 2 * k], a64[b + 2 * k + 1], L1[k])
+        o = out[i]
+        l0 = L1[0]
+        l1 = L1[1]
+        for j in range(W8):
+            s = l0[j] + l1[j]
+            s = (((s & m16) + ((s >> np.uint64(16)) & m16)) + c2) >> two
+            o[2 * j] = np.uint8(s & np.uint64(0xFF))
+            o[2 * j + 1] = np.uint8((s >> np.uint64(32)) & np.uint64(0xFF))
+    return out
+
+
+@njit(**JIT)
+def _kth(hist, k):
+    """The k-th smallest (0-based) of the values counted in ``hist``."""
+    acc = 0
+    for v in range(hist.size):
+        acc += hist[v]
+        if acc > k:
+            return v
+    return hist.size - 1
+
+
+@njit(**JIT)
+def sample_levels(img, step):
+    """Order statistics of ``img[::step, ::step]`` (2-D uint8): its 5th, 30th, 50th, 75th
+    and 90th percentiles as ``np.partition`` at ``int(q (n - 1))`` gives them."""
+    hist = np.zeros(256, np.int64)
+    n = 0
+    for i in range(0, img.shape[0], step):
+        row = img[i]
+        for j in range(0, img.shape[1], step):
+            hist[row[j]] += 1
+            n += 1
+    out = np.empty(5, np.float64)
+    qs = (0.05, 0.30, 0.50, 0.75, 0.90)
+    for t in range(5):
+        out[t] = _kth(hist, int(qs[t] * (n - 1)))
+    return out
+
+
+@njit(**JIT)
+def reduced_levels(R, step):
+    """The darkest tenth (``lev[int(0.1 (n - 1))]`` of the sorted values) of the lines
+    ``R[step // 2::step]`` (2-D uint8) and the median (element ``n // 2`` when sorted) of
+    their absolute neighbour differences along the lines; -1 for the latter when a line
+    has one pixel."""
+    hl = np.zeros(256, np.int64)
+    hd = np.zeros(256, np.int64)
+    n = 0
+    nd = 0
+    for i in range(step // 2, R.shape[0], step):
+        row = R[i]
+        prev = np.int64(row[0])
+        hl[prev] += 1
+        n += 1
+        for j in range(1, R.shape[1]):
+            v = np.int64(row[j])
+            hl[v] += 1
+            hd[abs(v - prev)] += 1
+            prev = v
+        n += R.shape[1] - 1
+        nd += R.shape[1] - 1
+    p10 = _kth(hl, int(0.10 * (n - 1)))
+    dmed = _kth(hd, nd // 2) if nd > 0 else -1
+    return float(p10), float(dmed)
+
+
+@njit(**JIT)
+def window_levels(native, thr, inside):
+    """A window's peak and border percentiles, in one pass.
+
+    Parameters
+    ----------
+    native : (h, w) uint8
+        The window's pixels.
+    thr : float
+        Search threshold: when the peak is not above it, nothing else is done.
+    inside : (4,) bool
+        Whether the first line, the last line, the first column and the last column lie
+        inside the image (not on its border).
+
+    Returns
+    -------
+    (peak, median, p50, p75) : floats
+        The window's maximum; the median of its border ring (the first and last lines,
+        then the first and last columns, corners twice: element ``n // 2`` when sorted);
+        and element ``m // 2`` and ``(3 m) // 4`` of the border pixels on the sides
+        inside the image (all four when they are; ``native[0, 0]`` alone when none is).
+        When the peak is not above ``thr`` the others are nan.
+    """
+    h, w = native.shape
+    peak = np.uint8(0)
+    for i in range(h):
+        row = native[i]
+        for j in range(w):
+            peak = max(peak, row[j])
+    if not peak > thr:
+        return float(peak), np.nan, np.nan, np.nan
+    ring = np.zeros(256, np.int64)
+    side = np.zeros(256, np.int64)
+    n_side = 0
+    for t in range(4):
+        m = w if t < 2 else h
+        for q in range(m):
+            if t == 0:
+                v = native[0, q]
+            elif t == 1:
+                v = native[h - 1, q]
+            elif t == 2:
+                v = native[q, 0]
+            else:
+                v = native[q, w - 1]
+            ring[v] += 1
+            if inside[t]:
+                side[v] += 1
+                n_side += 1
+    med = float(_kth(ring, (2 * (w + h)) // 2))
+    if n_side == 0:
+        v0 = float(native[0, 0])
+        return float(peak), med, v0, v0
+    return float(peak), med, float(_kth(side, n_side // 2)), float(_kth(side, (3 * n_side) // 4))
+
+
+@njit(**JIT)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(**JIT)
+def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_right, ox, oy, d_max, walk):
+    """One peel of the sharp-disc path: the bright pixels, their components, their bands.
+
+    Does what ``binary = (roi > level) & free``, ``cv2.connectedComponents`` (8-connected)
+    on the set pixels' bounding box, :func:`vlp_sim.vlp.disc_kernels.line_runs` and
+    :func:`vlp_sim.vlp.disc_kernels.bands` did, in one call. Components are numbered as
+    OpenCV's block-based labelling numbers them: by the first 2 x 2 block of the
+    bounding box (in raster order of blocks) that holds one of their pixels; the runs,
+    and so the bands, come in that order.
+
+    Parameters
+    ----------
+    roi : (h, w) float32
+        The window.
+    level : float32
+        Band threshold (a pixel is set when above it).
+    free : (h, w) uint8
+        Where no band or disc explains the pixel yet (1) or does (0); only pixels with
+        ``free`` set count when ``use_free``. Set pixels are cleared in it (status 3 and 4).
+    min_px : int
+        Fewer set pixels than this: status 1, nothing changed.
+    max_bands : int
+        More components than this: status 2 (texture).
+    S, bg, edge_left, edge_right, ox, oy, d_max, walk
+        As for :func:`vlp_sim.vlp.disc_kernels.bands`.
+
+    Returns
+    -------
+    status : int
+        0 no set pixel, 1 fewer than ``min_px``, 2 more than ``max_bands`` components,
+        4 fewer than 3 set pixels (``free`` updated, no bands), 3 bands measured.
+    n_px : int
+        Set pixels.
+    n_all, extent, ends, ok, band, mom
+        :func:`vlp_sim.vlp.disc_kernels.bands`' results (empty unless status 3).
+    """
+    H, W = roi.shape
+    # The mask, on lines padded to whole 64-bit words (zeros past W), so that runs are
+    # found a word at a time: most of a window is background, much of an LED solid.
+    W8 = (W + 8) // 8
+    words = np.zeros((H, W8), np.uint64)
+    mask = words.view(np.uint8)
+    n_px = 0
+    n_runs = 0
+    for y in range(H):
+        r = roi[y]
+        mrow = mask[y]
+        if use_free:
+            f = free[y]
+            for x in range(W):
+                mrow[x] = np.uint8(r[x] > level) & f[x]
+        else:
+            for x in range(W):
+                mrow[x] = np.uint8(r[x] > level)
+        c = 0
+        starts = np.int64(mrow[0])
+        for x in range(W):
+            c += mrow[x]
+        for x in range(1, W):
+            starts += mrow[x] > mrow[x - 1]
+        n_px += c
+        n_runs += starts
+    e_extent = np.empty((4, 0), np.int64)
+    e_ends = np.empty((4, 0))
+    e_ok = np.zeros(0, np.bool_)
+    e_band = np.empty(0, np.int64)
+    e_mom = np.zeros((0, 10))
+    if n_px == 0:
+        return 0, 0, 0, e_extent, e_ends, e_ok, e_band, e_mom
+    if n_px < min_px:
+        return 1, n_px, 0, e_extent, e_ends, e_ok, e_band, e_mom
+    ry = np.empty(n_runs, np.int64)
+    rx0 = np.empty(n_runs, np.int64)
+    rx1 = np.empty(n_runs, np.int64)
+    first = np.full(H + 1, n_runs, np.int64)   # first run of each line (n_runs: none)
+    j = 0
+    bx = W
+    ones = np.uint64(0x0101010101010101)
+    zero = np.uint64(0)
+    for y in range(H):
+        first[y] = j
+        wrow = words[y]
+        mrow = mask[y]
+        inrun = False
+        x0 = 0
+        for q in range(W8):
+            wd = wrow[q]
+            if (wd == zero and not inrun) or (wd == ones and inrun):
+                continue
+            for x in range(8 * q, 8 * q + 8):
+                on = mrow[x] != 0
+                if on and not inrun:
+                    x0 = x
+                    inrun = True
+                elif inrun and not on:
+                    ry[j], rx0[j], rx1[j] = y, x0, x - 1
+                    if x0 < bx:
+                        bx = x0
+                    j += 1
+                    inrun = False
+    first[H] = n_runs
+    by = ry[0]
+    # 8-connected runs of neighbouring lines join; the root of a set is its least run.
+    parent = np.arange(n_runs)
+    for y in range(1, H):
+        i, i_end = first[y - 1], first[y]
+        k, k_end = first[y], first[y + 1]
+        while i < i_end and k < k_end:
+            if rx1[i] + 1 < rx0[k]:
+                i += 1
+            elif rx1[k] + 1 < rx0[i]:
+                k += 1
+            else:
+                a, b = _find(parent, i), _find(parent, k)
+                if a < b:
+                    parent[b] = a
+                elif b < a:
+                    parent[a] = b
+                if rx1[i] < rx1[k]:
+                    i += 1
+                else:
+                    k += 1
+    # Each component's first 2 x 2 block of the bounding box, in raster order of blocks.
+    big = np.int64(1) << 62
+    comp_key = np.full(n_runs, big, np.int64)
+    n_comp = 0
+    root = np.empty(n_runs, np.int64)
+    for r in range(n_runs):
+        q = _find(parent, r)
+        root[r] = q
+        if q == r:
+            n_comp += 1
+        kb = ((ry[r] - by) >> 1) * (W + 1) + ((rx0[r] - bx) >> 1)
+        if kb < comp_key[q]:
+            comp_key[q] = kb
+    if n_comp > max_bands:
+        return 2, n_px, 0, e_extent, e_ends, e_ok, e_band, e_mom
+    roots = np.empty(n_comp, np.int64)
+    c = 0
+    for r in range(n_runs):
+        if root[r] == r:
+            roots[c] = r
+            c += 1
+    order = np.argsort(comp_key[roots])
+    rank = np.empty(n_runs, np.int64)
+    for t in range(n_comp):
+        rank[roots[order[t]]] = t + 1
+    # Per (component, line): first and last pixel, pixel count; by (label, line).
+    key = np.empty(n_runs, np.int64)
+    for r in range(n_runs):
+        key[r] = rank[root[r]] * H + ry[r]
+    srt = np.argsort(key, kind="mergesort")
+    m = 0
+    kk = np.empty(n_runs, np.int64)
+    jl = np.empty(n_runs, np.int64)
+    jr = np.empty(n_runs, np.int64)
+    cnt = np.empty(n_runs, np.int64)
+    for t in range(n_runs):
+        r = srt[t]
+        if m > 0 and key[r] == kk[m - 1]:
+            jl[m - 1] = min(jl[m - 1], rx0[r])
+            jr[m - 1] = max(jr[m - 1], rx1[r])
+            cnt[m - 1] += rx1[r] - rx0[r] + 1
+        else:
+            kk[m], jl[m], jr[m], cnt[m] = key[r], rx0[r], rx1[r], rx1[r] - rx0[r] + 1
+            m += 1
+    for r in range(n_runs):
+        row = free[ry[r]]
+        for x in range(rx0[r], rx1[r] + 1):
+            row[x] = 0
+    if n_px < 3:
+        return 4, n_px, 0, e_extent, e_ends, e_ok, e_band, e_mom
+    rows = np.empty(m, np.int64)
+    labs = np.empty(m, np.int64)
+    for t in range(m):
+        rows[t] = kk[t] % H
+        labs[t] = kk[t] // H
+    n_all, extent, ends, ok, band, mom = disc_kernels.bands(
+        roi, S, bg, rows, labs, jl[:m], jr[:m], cnt[:m], edge_left, edge_right, ox, oy, d_max, walk)
+    return 3, n_px, n_all, extent, ends, ok, band, mom
+
+
+@njit(**JIT)
+def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge_right, S, W, H, d_min, d_max, bg):
+    """The circle of one group of bands and, when no ellipse is to be tried, its stripes.
+
+    What :func:`vlp_sim.vlp.disc.measure` did with :func:`vlp_sim.vlp.disc_kernels.group_points`,
+    ``kasa``, ``refine_circle`` and :func:`vlp_sim.vlp.profile_kernels.circle_stripes`
+    and the Python between them, in one call (the same arithmetic, in the same order).
+
+    Parameters
+    ----------
+    ends, ok, band, mom, extent : arrays
+        From :func:`vlp_sim.vlp.disc_kernels.bands`.
+    idx : (g,) int64
+        Band indices of the group.
+    ox, oy : float
+        Point the moments were taken about (px).
+    blurred : float
+        Rim width (px) above which only the lines near full level are fitted.
+    edge_left, edge_right : bool
+        False where the window's side is the image border.
+    S, W, H : array, int, int
+        The window's integral and size.
+    d_min, d_max, bg : float
+        Diameter range (px); background level.
+
+    Returns
+    -------
+    status : int
+        0: fewer than 4 chord ends; 1: the circle fit failed; 2: a circle whose stripes
+        are measured; 3: a circle for which an ellipse is to be tried (the caller
+        measures the stripes); 4: outside the diameter range or the window, or a rim
+        too soft; 5: no line inside the disc, or nothing above the background.
+    x, y : (n,) float64
+        The chord ends fitted (px).
+    edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms, gain
+        Rim width (px), the group's extent (window px; widest chord, bright stripes
+        along the lines), whether a band reaches the image border, whether a circle
+        was fitted, its centre, radius and rms (px), and the centre's error gain.
+    rows, n, level, plateau, n_on, P, Wd, n_edges, P_se, rise
+        :func:`vlp_sim.vlp.profile_kernels.circle_stripes`' results (status 2; empty
+        or nan otherwise).
+    """
+    xya, moments, med = disc_kernels.group_points(ends, ok, band, mom, idx)
+    x = xya[0]
+    y = xya[1]
+    e_i = np.empty(0, np.int64)
+    e_f = np.empty(0)
+    nan = np.nan
+    top, bottom = extent[0, idx[0]], extent[1, idx[0]]
+    left, right = extent[2, idx[0]], extent[3, idx[0]]
+    widest = right - left + 1
+    touch = False
+    for i in idx:
+        top = min(top, extent[0, i])
+        bottom = max(bottom, extent[1, i])
+        left = min(left, extent[2, i])
+        right = max(right, extent[3, i])
+        widest = max(widest, extent[3, i] - extent[2, i] + 1)
+        touch = touch or (not edge_left and extent[2, i] <= 0) or (not edge_right and extent[3, i] >= W - 1)
+    # Bright stripes: runs of lines covered by the group's bands (caps included).
+    order = np.argsort(extent[0][idx], kind="mergesort")
+    n_bright = 0
+    end = -10
+    for t in order:
+        i = idx[t]
+        if extent[0, i] > end + 1:
+            n_bright += 1
+        end = max(end, extent[1, i])
+    if x.size < 4:
+        return (0, x, y, nan, top, bottom, left, right, widest, n_bright, touch, False, nan, nan, nan, nan, nan,
+                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+    edge_w = 1.0 / max(med, 1e-6)
+    span = bottom - top + 1
+    cx, cy, r, rms = disc_kernels.kasa(moments)
+    fitted = not (not math.isfinite(r) or span < 3 or r > 2.0 * widest + 4)
+    if not fitted:
+        cx, cy, r = 0.5 * (left + right), 0.5 * (top + bottom), 0.5 * widest
+        rms, gain = 0.0, np.inf
+    else:
+        iters = 1
+        if edge_w > blurred:
+            amp = xya[2]
+            strong = amp >= 0.9 * amp.max()
+            if strong.sum() >= max(8, 0.5 * x.size):
+                x, y, iters = x[strong], y[strong], 2
+        cx, cy, r, rms, gain = disc_kernels.refine_circle(x, y, cx + ox, cy + oy, r, iters)
+        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rms) and r > 0):
+            return (1, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms,
+                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+        if rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
+            return (3, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms,
+                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+    if (not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r)
+            or edge_w > max(6.0, 0.35 * r)):
+        return (4, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms, gain,
+                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+    vr, nv, lev, good, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.circle_stripes(
+        S, W, H, cx, cy, r, r, bg)
+    return (2 if good else 5, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r,
+            rms, gain, vr, nv, lev, plateau, n_on, P, Wd, n_edges, P_se, rise)
