@@ -72,10 +72,10 @@ def test_histogram_levels_are_the_sorted_ones(seed):
             ring = np.concatenate((img[0], img[-1], img[:, 0], img[:, -1])).astype(np.float32)
             sides = [a for a, ok in zip((img[0], img[-1], img[:, 0], img[:, -1]), inside) if ok]
             inner = np.concatenate(sides).astype(np.float32) if sides else ring[:1]
-            got = frame_kernels.window_levels(img, -1.0, np.array(inside))
+            got = frame_kernels.window_levels(img, -1.0, *inside)
             assert got == (float(img.max()), float(np.sort(ring)[ring.size // 2]),
                            float(np.sort(inner)[inner.size // 2]), float(np.sort(inner)[(3 * inner.size) // 4]))
-        assert math.isnan(frame_kernels.window_levels(img, 255.0, np.array((True,) * 4))[1])
+        assert math.isnan(frame_kernels.window_levels(img, 255.0, True, True, True, True)[1])
 
 
 def _line_runs_reference(binary):
@@ -101,9 +101,9 @@ def test_peel_labels_and_bands_as_connected_components(seed):
         use_free = trial % 2 == 1
         free = (rng.random((h, w)) > 0.2).astype(np.uint8) if use_free else np.ones((h, w), np.uint8)
         binary = (roi > level).astype(np.uint8) & free
+        got_free = free.copy() if use_free else rng.integers(0, 2, (h, w), dtype=np.uint8)
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
         bg = float(np.median(roi))
-        got_free = free.copy()
         status, n_px, *got = frame_kernels.peel(roi, level, got_free, use_free, 0, 2048, S, bg, True, False,
                                                 0.5 * w, 0.5 * h, 1e9, 4)
         assert n_px == int(binary.sum())
@@ -131,8 +131,11 @@ def test_peel_stops_on_few_pixels_and_on_texture():
     free = np.ones((40, 40), np.uint8)
     S = cv2.integral(roi, sdepth=cv2.CV_64F)
     args = (S, 0.0, True, True, 20.0, 20.0, 1e9, 4)
-    assert frame_kernels.peel(roi, np.float32(50), free, False, 6, 2048, *args)[:2] == (1, 4)
+    assert frame_kernels.peel(roi, np.float32(50), free, True, 6, 2048, *args)[:2] == (1, 4)
     assert free.all()   # nothing changed
+    assert frame_kernels.peel(roi, np.float32(50), free, False, 6, 2048, *args)[:2] == (1, 4)
+    assert free.sum() == free.size - 4   # written whole
+    free[:] = 1
     roi[::2, ::2] = 100.0   # 400 isolated pixels: more components than allowed
     assert frame_kernels.peel(roi, np.float32(50), free, False, 0, 100, *args)[0] == 2
 
@@ -192,3 +195,12 @@ def test_envelope_kernel_is_numpys(seed):
     wt = np.where(ok, np.sqrt(npx * U / (U + 0.1 * float(U.max()))), 0.0).astype(np.float64)
     got_q, got_wt = profile_kernels.normalised_profile(p, U, npx, floor)
     assert np.array_equal(got_q, q) and np.array_equal(got_wt, wt / wt.max())
+
+
+def test_axis_gradients_kernel_is_cv2_norm():
+    rng = np.random.default_rng(4)
+    for shape in [(2, 2), (3, 50), (50, 3), (100, 120)]:
+        full = rng.integers(0, 256, (shape[0] + 5, shape[1] + 7), dtype=np.uint8)
+        for g in (full[:shape[0], :shape[1]].copy(), full[2:2 + shape[0], 3:3 + shape[1]]):
+            assert frame_kernels.axis_gradients(g) == (float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1)),
+                                                       float(cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1)))

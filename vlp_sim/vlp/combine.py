@@ -215,7 +215,7 @@ def disc_stripes(m, p_max, budget=None):
     edge = m["period"] > 0
     if edge and m["n_edges"] >= 4 and m["period_se"] <= 3e-3 * m["period"]:
         m["beacon"], m["period_std"], m["phase_line"] = True, m["period_se"], m["rise"]
-        m["contrast"] = min(max(1.0 - float(lev.min()) / max(m["level"], 1e-12), 0.0), 1.0)
+        m["contrast"] = min(max(1.0 - m["level_min"] / max(m["level"], 1e-12), 0.0), 1.0)
         return m
     fit = None
     if rows.size >= 8:
@@ -374,7 +374,7 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         # The levels in one compiled pass (frame_kernels.window_levels: the same values);
         # the sharp-disc path reads the 8-bit pixels themselves, and a float copy is made
         # only for the envelope path.
-        peak, bg, p50, p75 = frame_kernels.window_levels(native, float(thr), np.array(inside))
+        peak, bg, p50, p75 = frame_kernels.window_levels(native, float(thr), *inside)
         if not peak > thr:
             return []
         # (One contiguous copy: the kernels' loops vectorise on it.)
@@ -572,7 +572,7 @@ def _continued(frame, roll_rows, m, others):
     L = int(math.ceil(1.25 * P)) + 2
     D = min(max(m["duty"], 0.05), 0.95)
     level = max(m["level"], 1e-12)
-    cc = np.arange(ca, cb)
+    cc = None
     for side in (-1, 1):
         edge = r + side * (er + 1.0)
         lo, hi = (math.floor(edge) - L, math.floor(edge)) if side < 0 else (math.ceil(edge), math.ceil(edge) + L)
@@ -584,6 +584,8 @@ def _continued(frame, roll_rows, m, others):
             continue    # nothing that bright beyond the outline (renders, most lamps)
         blk = raw.astype(np.float32) if roll_rows else raw.T.astype(np.float32)
         lines = np.arange(lo, hi)
+        if cc is None:
+            cc = np.arange(ca, cb)
         free = np.ones(blk.shape, bool)
         for k in others:
             if k is not m:

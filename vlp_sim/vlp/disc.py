@@ -115,7 +115,8 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
         1 where no band or found disc explains the pixel yet; the set pixels are
         cleared in it once they are measured.
     use_free : bool
-        Whether only ``free`` pixels count (every peel after the first).
+        Whether only ``free`` pixels count (every peel after the first); if not,
+        ``free`` is written whole (1 where no pixel is set).
     edge_valid : (bool, bool)
         False where the window's left / right side is the image border (a crossing
         found there is the border, not the LED's rim).
@@ -124,7 +125,7 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
     d_max : float
         Largest disc diameter (px).
     min_px : int
-        Fewer set pixels than this: status 1, ``free`` unchanged.
+        Fewer set pixels than this: status 1.
 
     Returns
     -------
@@ -236,7 +237,9 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             xl, xr = _chords(shape, np.concatenate((prow - 0.5, prow + 0.5)))
             prof = profile_kernels.chord_stripes(
                 S, W, prow, np.maximum(xl[:npr], xl[npr:]), np.minimum(xr[:npr], xr[npr:]), float(bg))
+        lev_min = None
     else:
+        lev_min = prof.pop()
         prof = prof[:3] + [True] + prof[3:]
     vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = prof
     sharp_lim = max(3.0, 0.2 * r)
@@ -276,7 +279,8 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
             "conf": min(max(conf, 0.0), 1.0), "touch": touch, "radius": float(r),
             "quality": float(quality), "rim_quality": float(rim_q), "level": plateau, "bg": float(bg), "period_se": float(P_se) if P > 0 else math.inf,
             "n_edges": n_edges, "striped": bool(striped), "profile": (lev, nv, vr + r0), "rise": rise + r0,
-            "edge_w": float(edge_w), "method": "disc"}
+            "edge_w": float(edge_w), "method": "disc",
+            "level_min": float(lev.min()) if lev_min is None else float(lev_min)}
 
 
 def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None):
@@ -316,7 +320,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             break
         use_free = free is not None
         if free is None:
-            free = np.ones((H, W), np.uint8)
+            free = np.empty((H, W), np.uint8)   # the first peel writes it whole
         status, n_px, B = _bands(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_max)
         if status in (0, 1):
             # Fewer than 6 pixels: a few hot pixels set the maximum; along a line the

@@ -60,6 +60,7 @@ import math
 import cv2
 import numpy as np
 
+from . import frame_kernels
 from .stripes import StripeFit, measure_stripes, upper_envelope
 
 __all__ = ["analyse_window", "axis_gradients", "axis_variation", "aspect_ratio", "suppress_glow", "BEACON_CONTRAST", "BEACON_R2",
@@ -117,6 +118,8 @@ def axis_gradients(grey: np.ndarray) -> tuple[float, float]:
     g = grey if grey.dtype in (np.uint8, np.uint16, np.float32) else grey.astype(np.float32)
     if g.shape[0] < 2 or g.shape[1] < 2:
         return 0.0, 0.0
+    if g.dtype == np.uint8:
+        return frame_kernels.axis_gradients(g)   # the same sums, in one call
     gv = float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1))
     gu = float(cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1))
     return gv, gu

@@ -22,7 +22,9 @@ Every kernel here gives the result of the OpenCV / NumPy code it replaces bit fo
   ``cv2.connectedComponents`` numbers them, and measures their bands
   (:func:`vlp_sim.vlp.disc_kernels.bands`), in one call;
 - :func:`fit_group` fits the circle of one group of bands and measures its stripes,
-  in one call.
+  in one call;
+- :func:`axis_gradients` sums a crop's neighbour differences both ways (the readout
+  vote) in one pass.
 
 Numba options as in :mod:`vlp_sim.vlp.disc_kernels` (cached on disk, GIL released).
 """
@@ -35,7 +37,7 @@ from numba import njit
 
 from . import disc_kernels, profile_kernels
 
-__all__ = ["halve_u8", "swar_ok", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group"]
+__all__ = ["halve_u8", "swar_ok", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -62,51 +64,53 @@ def halve_u8(a: np.ndarray, n: int) -> np.ndarray:
     return _halve3(words) if n == 3 else _halve2(words)
 
 
-@njit(**JIT)
-def _level1(r0, r1, out):
-    """Rounded 2 x 2 means of two lines of 64-bit words: 4 of them per word, in 16-bit lanes."""
-    m8 = np.uint64(0x00FF00FF00FF00FF)
-    c = np.uint64(0x0002000200020002)
-    k = np.uint64(0x3FFF3FFF3FFF3FFF)   # clears what the shift moves in from the next lane
-    eight = np.uint64(8)
-    two = np.uint64(2)
-    for j in range(out.size):
-        x = r0[j]
-        y = r1[j]
-        s = (x & m8) + ((x >> eight) & m8) + (y & m8) + ((y >> eight) & m8)
-        out[j] = ((s + c) >> two) & k
+# Bit masks and rounding constants of the word arithmetic: 16-bit lanes of a word hold
+# level-1 means, 32-bit lanes level-2 means; each shift moves in bits of the next lane,
+# which the masks clear.
+_M8 = np.uint64(0x00FF00FF00FF00FF)
+_C1 = np.uint64(0x0002000200020002)
+_K1 = np.uint64(0x3FFF3FFF3FFF3FFF)
+_M16 = np.uint64(0x0000FFFF0000FFFF)
+_C2 = np.uint64(0x0000000200000002)
+_K2 = np.uint64(0x3FFFFFFF3FFFFFFF)
+_M32 = np.uint64(0xFFFFFFFF)
+
+
+@njit(**JIT, inline="always")
+def _level1(x, y):
+    """Rounded 2 x 2 means of the 8 pixels of word ``x`` and the 8 below them in ``y``:
+    4 of them, in 16-bit lanes."""
+    e = np.uint64(8)
+    s = (x & _M8) + ((x >> e) & _M8) + (y & _M8) + ((y >> e) & _M8)
+    return ((s + _C1) >> np.uint64(2)) & _K1
+
+
+@njit(**JIT, inline="always")
+def _level2(u, v):
+    """Rounded 2 x 2 means of two words of level-1 means (one above the other): 2 of
+    them, in 32-bit lanes."""
+    s = u + v
+    s = (s & _M16) + ((s >> np.uint64(16)) & _M16)
+    return ((s + _C2) >> np.uint64(2)) & _K2
 
 
 @njit(**JIT)
 def _halve3(a64):
+    # Every word column of 8 lines at once, kept in registers (no intermediate levels
+    # stored): ~0.8 of the time of three passes over stored levels.
     H, W8 = a64.shape
     ho = H >> 3
     out = np.empty((ho, W8), np.uint8)
-    m16 = np.uint64(0x0000FFFF0000FFFF)
-    m32 = np.uint64(0xFFFFFFFF)
-    c2 = np.uint64(0x0000000200000002)
-    k2 = np.uint64(0x3FFFFFFF3FFFFFFF)
     two = np.uint64(2)
-    L1 = np.empty((4, W8), np.uint64)
-    L2 = np.empty((2, W8), np.uint64)
     for i in range(ho):
-        b = i * 8
-        for k in range(4):
-            _level1(a64[b + 2 * k], a64[b + 2 * k + 1], L1[k])
-        for k in range(2):
-            l0 = L1[2 * k]
-            l1 = L1[2 * k + 1]
-            l2 = L2[k]
-            for j in range(W8):
-                s = l0[j] + l1[j]
-                s = (s & m16) + ((s >> np.uint64(16)) & m16)
-                l2[j] = ((s + c2) >> two) & k2
+        b = 8 * i
+        r0, r1, r2, r3 = a64[b], a64[b + 1], a64[b + 2], a64[b + 3]
+        r4, r5, r6, r7 = a64[b + 4], a64[b + 5], a64[b + 6], a64[b + 7]
         o = out[i]
-        l0 = L2[0]
-        l1 = L2[1]
         for j in range(W8):
-            s = l0[j] + l1[j]
-            s = (s & m32) + (s >> np.uint64(32))
+            s = (_level2(_level1(r0[j], r1[j]), _level1(r2[j], r3[j]))
+                 + _level2(_level1(r4[j], r5[j]), _level1(r6[j], r7[j])))
+            s = (s & _M32) + (s >> np.uint64(32))
             o[j] = np.uint8((s + two) >> two)
     return out
 
@@ -116,22 +120,15 @@ def _halve2(a64):
     H, W8 = a64.shape
     ho = H >> 2
     out = np.empty((ho, 2 * W8), np.uint8)
-    m16 = np.uint64(0x0000FFFF0000FFFF)
-    c2 = np.uint64(0x0000000200000002)
-    two = np.uint64(2)
-    L1 = np.empty((2, W8), np.uint64)
+    m = np.uint64(0xFF)
     for i in range(ho):
-        b = i * 4
-        for k in range(2):
-            _level1(a64[b + 2 * k], a64[b + 2 * k + 1], L1[k])
+        b = 4 * i
+        r0, r1, r2, r3 = a64[b], a64[b + 1], a64[b + 2], a64[b + 3]
         o = out[i]
-        l0 = L1[0]
-        l1 = L1[1]
         for j in range(W8):
-            s = l0[j] + l1[j]
-            s = (((s & m16) + ((s >> np.uint64(16)) & m16)) + c2) >> two
-            o[2 * j] = np.uint8(s & np.uint64(0xFF))
-            o[2 * j + 1] = np.uint8((s >> np.uint64(32)) & np.uint64(0xFF))
+            s = _level2(_level1(r0[j], r1[j]), _level1(r2[j], r3[j]))
+            o[2 * j] = np.uint8(s & m)
+            o[2 * j + 1] = np.uint8((s >> np.uint64(32)) & m)
     return out
 
 
@@ -192,7 +189,7 @@ def reduced_levels(R, step):
 
 
 @njit(**JIT)
-def window_levels(native, thr, inside):
+def window_levels(native, thr, in_top, in_bottom, in_left, in_right):
     """A window's peak and border percentiles, in one pass.
 
     Parameters
@@ -201,7 +198,7 @@ def window_levels(native, thr, inside):
         The window's pixels.
     thr : float
         Search threshold: when the peak is not above it, nothing else is done.
-    inside : (4,) bool
+    in_top, in_bottom, in_left, in_right : bool
         Whether the first line, the last line, the first column and the last column lie
         inside the image (not on its border).
 
@@ -225,6 +222,7 @@ def window_levels(native, thr, inside):
     ring = np.zeros(256, np.int64)
     side = np.zeros(256, np.int64)
     n_side = 0
+    inside = (in_top, in_bottom, in_left, in_right)
     for t in range(4):
         m = w if t < 2 else h
         for q in range(m):
@@ -273,10 +271,11 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
     level : float32
         Band threshold (a pixel is set when above it).
     free : (h, w) uint8
-        Where no band or disc explains the pixel yet (1) or does (0); only pixels with
-        ``free`` set count when ``use_free``. Set pixels are cleared in it (status 3 and 4).
+        Where no band or disc explains the pixel yet (1) or does (0). When ``use_free``,
+        only pixels with ``free`` set count, and the set ones are cleared in it (status 3
+        and 4); otherwise it is written whole, 1 where no pixel is set (any status).
     min_px : int
-        Fewer set pixels than this: status 1, nothing changed.
+        Fewer set pixels than this: status 1 (``free`` unchanged when ``use_free``).
     max_bands : int
         More components than this: status 2 (texture).
     S, bg, edge_left, edge_right, ox, oy, d_max, walk
@@ -308,8 +307,10 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
             for x in range(W):
                 mrow[x] = np.uint8(r[x] > level) & f[x]
         else:
+            f = free[y]
             for x in range(W):
                 mrow[x] = np.uint8(r[x] > level)
+                f[x] = np.uint8(1) - mrow[x]
         c = 0
         starts = np.int64(mrow[0])
         for x in range(W):
@@ -422,10 +423,11 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
         else:
             kk[m], jl[m], jr[m], cnt[m] = key[r], rx0[r], rx1[r], rx1[r] - rx0[r] + 1
             m += 1
-    for r in range(n_runs):
-        row = free[ry[r]]
-        for x in range(rx0[r], rx1[r] + 1):
-            row[x] = 0
+    if use_free:
+        for r in range(n_runs):
+            row = free[ry[r]]
+            for x in range(rx0[r], rx1[r] + 1):
+                row[x] = 0
     if n_px < 3:
         return 4, n_px, 0, e_extent, e_ends, e_ok, e_band, e_mom
     rows = np.empty(m, np.int64)
@@ -479,6 +481,8 @@ def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge
     rows, n, level, plateau, n_on, P, Wd, n_edges, P_se, rise
         :func:`vlp_sim.vlp.profile_kernels.circle_stripes`' results (status 2; empty
         or nan otherwise).
+    level_min : float
+        The least of ``level`` (nan when empty).
     """
     xya, moments, med = disc_kernels.group_points(ends, ok, band, mom, idx)
     x = xya[0]
@@ -508,7 +512,7 @@ def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge
         end = max(end, extent[1, i])
     if x.size < 4:
         return (0, x, y, nan, top, bottom, left, right, widest, n_bright, touch, False, nan, nan, nan, nan, nan,
-                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan, nan)
     edge_w = 1.0 / max(med, 1e-6)
     span = bottom - top + 1
     cx, cy, r, rms = disc_kernels.kasa(moments)
@@ -526,15 +530,34 @@ def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge
         cx, cy, r, rms, gain = disc_kernels.refine_circle(x, y, cx + ox, cy + oy, r, iters)
         if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rms) and r > 0):
             return (1, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms,
-                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan, nan)
         if rms > 0.12 and x.size >= 12 and span >= 0.5 * r:
             return (3, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms,
-                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+                    gain, e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan, nan)
     if (not (d_min <= 2 * r <= d_max) or not (-r < cx < W + r and -r < cy < H + r)
             or edge_w > max(6.0, 0.35 * r)):
         return (4, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r, rms, gain,
-                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan)
+                e_i, e_f, e_f, nan, 0, nan, nan, 0, nan, nan, nan)
     vr, nv, lev, good, plateau, n_on, P, Wd, n_edges, P_se, rise = profile_kernels.circle_stripes(
         S, W, H, cx, cy, r, r, bg)
     return (2 if good else 5, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch, fitted, cx, cy, r,
-            rms, gain, vr, nv, lev, plateau, n_on, P, Wd, n_edges, P_se, rise)
+            rms, gain, vr, nv, lev, plateau, n_on, P, Wd, n_edges, P_se, rise, lev.min() if lev.size else nan)
+
+
+@njit(**JIT)
+def axis_gradients(g):
+    """Summed absolute differences of neighbouring pixels along v and along u of an
+    8-bit (h, w) array, as ``cv2.norm(g[1:], g[:-1], cv2.NORM_L1)`` and
+    ``cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1)`` give them (exact integer sums)."""
+    h, w = g.shape
+    gv = 0
+    gu = 0
+    for i in range(h):
+        row = g[i]
+        for j in range(1, w):
+            gu += abs(np.int64(row[j]) - np.int64(row[j - 1]))
+        if i > 0:
+            up = g[i - 1]
+            for j in range(w):
+                gv += abs(np.int64(row[j]) - np.int64(up[j]))
+    return float(gv), float(gu)
