@@ -97,6 +97,8 @@ def test_peel_labels_and_bands_as_connected_components(seed):
     for trial in range(60):
         h, w = int(rng.integers(2, 90)), int(rng.integers(3, 90))
         roi = cv2.blur(rng.random((h, w)).astype(np.float32) * 200, (int(rng.integers(1, 6)),) * 2)
+        if trial % 3 == 2:
+            roi = roi.astype(np.uint8)   # 8-bit windows compare in 16-bit lanes
         level = np.float32(rng.uniform(roi.min(), roi.max()))
         use_free = trial % 2 == 1
         free = (rng.random((h, w)) > 0.2).astype(np.uint8) if use_free else np.ones((h, w), np.uint8)
@@ -104,7 +106,8 @@ def test_peel_labels_and_bands_as_connected_components(seed):
         got_free = free.copy() if use_free else rng.integers(0, 2, (h, w), dtype=np.uint8)
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
         bg = float(np.median(roi))
-        status, n_px, *got = frame_kernels.peel(roi, level, got_free, use_free, 0, 2048, S, bg, True, False,
+        status, n_px, *got = frame_kernels.peel(roi, frame_kernels.native_threshold(roi, level), got_free, use_free,
+                                                0, 2048, S, bg, True, False,
                                                 0.5 * w, 0.5 * h, 1e9, 4)
         assert n_px == int(binary.sum())
         if n_px == 0:
@@ -204,3 +207,36 @@ def test_axis_gradients_kernel_is_cv2_norm():
         for g in (full[:shape[0], :shape[1]].copy(), full[2:2 + shape[0], 3:3 + shape[1]]):
             assert frame_kernels.axis_gradients(g) == (float(cv2.norm(g[1:], g[:-1], cv2.NORM_L1)),
                                                        float(cv2.norm(g[:, 1:], g[:, :-1], cv2.NORM_L1)))
+
+
+def _blobs_reference(R, thr):
+    """Boxes and peaks of the external contours of R > thr, by OpenCV, in its order."""
+    mask = (cv2.threshold(R, math.floor(thr), 255, cv2.THRESH_BINARY)[1] if R.dtype == np.uint8
+            else cv2.compare(R, float(thr), cv2.CMP_GT))
+    out = []
+    for c in cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0]:
+        x, y, w, h = cv2.boundingRect(c)
+        out.append((x, y, w, h, float(cv2.minMaxLoc(R[y:y + h, x:x + w])[1])))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_external_blobs_are_opencvs_external_contours(seed):
+    # Random textures (8-bit and float), rings with blobs in their holes, and nested rings.
+    rng = np.random.default_rng(seed)
+    cases = []
+    for trial in range(300):
+        h, w = int(rng.integers(2, 60)), int(rng.integers(2, 60))
+        R = cv2.blur(rng.random((h, w)).astype(np.float32), (int(rng.integers(1, 6)),) * 2)
+        cases.append((R if trial % 3 == 0 else (R * 255).astype(np.uint8), None))
+    for trial in range(100):
+        m = np.zeros((80, 80), np.uint8)
+        for _ in range(int(rng.integers(1, 6))):
+            cx, cy, r = int(rng.integers(0, 80)), int(rng.integers(0, 80)), int(rng.integers(3, 30))
+            cv2.circle(m, (cx, cy), r, 200, int(rng.integers(1, 4)))
+            cv2.circle(m, (cx, cy), int(rng.integers(0, max(r - 4, 1))), 150, -1)
+        cases.append((m, 100.0))
+    for R, thr in cases:
+        thr = float(rng.uniform(R.min(), R.max())) if thr is None else thr
+        n, x, y, w, h, pk = frame_kernels.external_blobs(R, frame_kernels.native_threshold(R, thr))
+        assert list(zip(x.tolist(), y.tolist(), w.tolist(), h.tolist(), pk.tolist())) == _blobs_reference(R, thr)

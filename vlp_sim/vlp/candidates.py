@@ -13,7 +13,8 @@ reduced copy and votes on the readout direction.
   converts only the reduced copy to grey. Averaging, not sampling: stripes of any
   period average to their duty times the LED's level instead of aliasing away.
 - :func:`find_blobs` lists the connected regions of the reduced copy above a
-  threshold (outer contours, ``cv2.findContours``), as boxes in full-resolution
+  threshold (outer contours, as ``cv2.findContours`` lists them:
+  :func:`vlp_sim.vlp.frame_kernels.external_blobs`), as boxes in full-resolution
   pixels.
 - :func:`vote_axis` finds the readout direction from the stripes: within the
   brightest blobs, the summed absolute differences between neighbouring pixels
@@ -200,29 +201,39 @@ def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int
         bands of one LED), the region's peak in ``R`` (image units) and its
         box in ``R`` (x, y, w, h).
     """
+    # Integer pixels: above thr is above floor(thr), as cv2.threshold / cv2.compare
+    # take it; float32 pixels are compared with thr rounded to float32, as cv2.compare does
+    # (native_threshold).
+    t = frame_kernels.native_threshold(R, thr)
+    n, bx, by, bw, bh, pk = frame_kernels.external_blobs(R, t)
+    if counts is not None:
+        counts["blobs"] = n
+    if n <= 2 * max_blobs:
+        # The regions, boxes and peaks that findContours, boundingRect and minMaxLoc
+        # below give, in one call.
+        return _padded(zip(bx.tolist(), by.tolist(), bw.tolist(), bh.tolist()), pk.tolist(), s, H, W, max_blobs)
+    # Too many regions: the contours' lengths decide which are kept.
     if R.dtype == np.uint8:
         mask = cv2.threshold(R, math.floor(thr), 255, cv2.THRESH_BINARY)[1]
     else:
         mask = cv2.compare(R, float(thr), cv2.CMP_GT)
-    if not cv2.countNonZero(mask):
-        if counts is not None:
-            counts["blobs"] = 0
-        return []
-    # Outer contours and their boxes: cheaper than labelling with statistics on a
-    # sparse mask.
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if counts is not None:
-        counts["blobs"] = len(contours)
     if len(contours) > 2 * max_blobs:
         size = np.fromiter((len(c) for c in contours), np.int64, len(contours))
         keep = np.sort(np.argpartition(-size, 2 * max_blobs)[:2 * max_blobs])
         contours = [contours[i] for i in keep.tolist()]
+    rects = [cv2.boundingRect(c) for c in contours]
+    return _padded(rects, [cv2.minMaxLoc(R[y:y + h, x:x + w])[1] for x, y, w, h in rects], s, H, W, max_blobs)
+
+
+def _padded(rects, peaks, s, H, W, max_blobs):
+    """:func:`find_blobs`' records from boxes (x, y, w, h) in the reduced frame and their peaks."""
     out = []
-    for (x, y, w, h) in [cv2.boundingRect(c) for c in contours]:
+    for (x, y, w, h), p in zip(rects, peaks):
         v0, v1 = (y - 1) * s, (y + h + 1) * s
         u0, u1 = (x - 1) * s, (x + w + 1) * s
         out.append((v0 if v0 > 0 else 0, v1 if v1 < H else H, u0 if u0 > 0 else 0, u1 if u1 < W else W,
-                    cv2.minMaxLoc(R[y:y + h, x:x + w])[1], (x, y, w, h)))
+                    p, (x, y, w, h)))
     if len(out) > max_blobs:
         out.sort(key=lambda b: -b[4])
         out = out[:max_blobs]

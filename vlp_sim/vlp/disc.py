@@ -139,7 +139,7 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
         below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
     """
     status, n_px, n_all, extent, ends, ok, band, mom = frame_kernels.peel(
-        roi, np.float32(level), free, bool(use_free), int(min_px), MAX_BANDS, S, float(bg), bool(edge_valid[0]),
+        roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S, float(bg), bool(edge_valid[0]),
         bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK)
     if status != 3 or extent.shape[1] == 0:
         return status, n_px, None

@@ -24,7 +24,10 @@ Every kernel here gives the result of the OpenCV / NumPy code it replaces bit fo
 - :func:`fit_group` fits the circle of one group of bands and measures its stripes,
   in one call;
 - :func:`axis_gradients` sums a crop's neighbour differences both ways (the readout
-  vote) in one pass.
+  vote) in one pass;
+- :func:`external_blobs` lists the candidate regions of the reduced frame as
+  ``cv2.findContours(RETR_EXTERNAL)``, ``cv2.boundingRect`` and ``cv2.minMaxLoc``
+  list them, in one call.
 
 Numba options as in :mod:`vlp_sim.vlp.disc_kernels` (cached on disk, GIL released).
 """
@@ -37,7 +40,7 @@ from numba import njit
 
 from . import disc_kernels, profile_kernels
 
-__all__ = ["halve_u8", "swar_ok", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients"]
+__all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients", "external_blobs"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -268,8 +271,8 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
     ----------
     roi : (h, w) float32
         The window.
-    level : float32
-        Band threshold (a pixel is set when above it).
+    level : number
+        Band threshold (a pixel is set when above it): :func:`native_threshold`.
     free : (h, w) uint8
         Where no band or disc explains the pixel yet (1) or does (0). When ``use_free``,
         only pixels with ``free`` set count, and the set ones are cleared in it (status 3
@@ -292,33 +295,9 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
         :func:`vlp_sim.vlp.disc_kernels.bands`' results (empty unless status 3).
     """
     H, W = roi.shape
-    # The mask, on lines padded to whole 64-bit words (zeros past W), so that runs are
-    # found a word at a time: most of a window is background, much of an LED solid.
-    W8 = (W + 8) // 8
-    words = np.zeros((H, W8), np.uint64)
-    mask = words.view(np.uint8)
-    n_px = 0
-    n_runs = 0
-    for y in range(H):
-        r = roi[y]
-        mrow = mask[y]
-        if use_free:
-            f = free[y]
-            for x in range(W):
-                mrow[x] = np.uint8(r[x] > level) & f[x]
-        else:
-            f = free[y]
-            for x in range(W):
-                mrow[x] = np.uint8(r[x] > level)
-                f[x] = np.uint8(1) - mrow[x]
-        c = 0
-        starts = np.int64(mrow[0])
-        for x in range(W):
-            c += mrow[x]
-        for x in range(1, W):
-            starts += mrow[x] > mrow[x - 1]
-        n_px += c
-        n_runs += starts
+    # The mask on lines of whole 64-bit words, so that runs are found a word at a time:
+    # most of a window is background, much of an LED solid.
+    words, counts, n_px = _mask_words(roi, level, free, use_free, True)
     e_extent = np.empty((4, 0), np.int64)
     e_ends = np.empty((4, 0))
     e_ok = np.zeros(0, np.bool_)
@@ -328,36 +307,9 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
         return 0, 0, 0, e_extent, e_ends, e_ok, e_band, e_mom
     if n_px < min_px:
         return 1, n_px, 0, e_extent, e_ends, e_ok, e_band, e_mom
-    ry = np.empty(n_runs, np.int64)
-    rx0 = np.empty(n_runs, np.int64)
-    rx1 = np.empty(n_runs, np.int64)
-    first = np.full(H + 1, n_runs, np.int64)   # first run of each line (n_runs: none)
-    j = 0
-    bx = W
-    ones = np.uint64(0x0101010101010101)
-    zero = np.uint64(0)
-    for y in range(H):
-        first[y] = j
-        wrow = words[y]
-        mrow = mask[y]
-        inrun = False
-        x0 = 0
-        for q in range(W8):
-            wd = wrow[q]
-            if (wd == zero and not inrun) or (wd == ones and inrun):
-                continue
-            for x in range(8 * q, 8 * q + 8):
-                on = mrow[x] != 0
-                if on and not inrun:
-                    x0 = x
-                    inrun = True
-                elif inrun and not on:
-                    ry[j], rx0[j], rx1[j] = y, x0, x - 1
-                    if x0 < bx:
-                        bx = x0
-                    j += 1
-                    inrun = False
-    first[H] = n_runs
+    ry, rx0, rx1, first = _word_runs(words, counts, W, n_px)
+    n_runs = ry.size
+    bx = rx0.min()
     by = ry[0]
     # 8-connected runs of neighbouring lines join; the root of a set is its least run.
     parent = np.arange(n_runs)
@@ -561,3 +513,227 @@ def axis_gradients(g):
             for j in range(w):
                 gv += abs(np.int64(row[j]) - np.int64(up[j]))
     return float(gv), float(gu)
+
+
+@njit(**JIT)
+def _mask_words(R, t, free, use_free, write_free):
+    """``R > t`` (``& free`` when ``use_free``) as bytes on lines padded to whole 64-bit
+    words (zeros past the width), the number of set pixels per line and in all; with ``write_free``
+    (and not ``use_free``), ``free`` receives 1 where no pixel is set. ``t`` has a type
+    the pixels compare with in their own lanes (:func:`native_threshold`)."""
+    H, W = R.shape
+    W8 = (W + 8) // 8
+    mask = np.zeros((H, 8 * W8), np.uint8)
+    counts = np.empty(H, np.int64)
+    n_px = 0
+    # (Separate loops for the mask, the free mask and the count: each vectorises.)
+    for y in range(H):
+        r = R[y]
+        mrow = mask[y]
+        if use_free:
+            f = free[y]
+            for x in range(W):
+                mrow[x] = np.uint8(r[x] > t) & f[x]
+        else:
+            for x in range(W):
+                mrow[x] = np.uint8(r[x] > t)
+            if write_free:
+                f = free[y]
+                for x in range(W):
+                    f[x] = np.uint8(1) - mrow[x]
+        c = np.uint32(0)
+        for x in range(W):
+            c += np.uint32(mrow[x])
+        counts[y] = c
+        n_px += c
+    return mask.view(np.uint64), counts, n_px
+
+
+def native_threshold(a: np.ndarray, t: float):
+    """``t`` as the pixels of ``a`` compare with it fastest and exactly as with ``t``:
+    floor(t), clipped, as int16 / int32 for 8- / 16-bit pixels; float32 for float32."""
+    if a.dtype == np.uint8:
+        return np.int16(min(max(np.floor(t), -1), 255))
+    if a.dtype == np.uint16:
+        return np.int32(min(max(np.floor(t), -1), 65535))
+    return np.float32(t) if a.dtype == np.float32 else float(t)
+
+
+@njit(**JIT)
+def _word_runs(words, counts, W, n_px):
+    """The runs of set bytes of :func:`_mask_words`' lines (``counts`` set per line,
+    ``n_px`` in all): line, first and last pixel, and the index of each line's first run
+    (``H + 1`` entries)."""
+    H, W8 = words.shape
+    mask = words.view(np.uint8)
+    n_max = min(n_px, H * ((W + 1) // 2))
+    ry = np.empty(n_max, np.int64)
+    rx0 = np.empty(n_max, np.int64)
+    rx1 = np.empty(n_max, np.int64)
+    first = np.empty(H + 1, np.int64)
+    ones = np.uint64(0x0101010101010101)
+    zero = np.uint64(0)
+    j = 0
+    for y in range(H):
+        first[y] = j
+        if counts[y] == 0:
+            continue
+        wrow = words[y]
+        mrow = mask[y]
+        inrun = False
+        x0 = 0
+        for q in range(W8):
+            wd = wrow[q]
+            if (wd == zero and not inrun) or (wd == ones and inrun):
+                continue
+            for x in range(8 * q, 8 * q + 8):
+                on = mrow[x] != 0
+                if on and not inrun:
+                    x0 = x
+                    inrun = True
+                elif inrun and not on:
+                    ry[j], rx0[j], rx1[j] = y, x0, x - 1
+                    j += 1
+                    inrun = False
+    first[H] = j
+    return ry[:j], rx0[:j], rx1[:j], first
+
+
+@njit(**JIT)
+def external_blobs(R, t):
+    """The outer regions of ``R > t`` as ``cv2.findContours(RETR_EXTERNAL)`` lists them, with boxes and peaks.
+
+    8-connected components of the pixels above ``t``; a component lying inside a hole
+    of another (its first pixel, in raster order, has on its left a 4-connected
+    background region that does not reach the frame border) is not listed, as
+    OpenCV's external contours leave it out; the order is OpenCV's (the component
+    found last in raster order first).
+
+    Parameters
+    ----------
+    R : (h, w) array
+        The reduced frame (any real dtype).
+    t : number
+        Threshold (a pixel is set when above it): :func:`native_threshold`.
+
+    Returns
+    -------
+    n : int
+        Regions listed.
+    x, y, w, h : (n,) int64
+        Their bounding boxes (``cv2.boundingRect`` of the contour).
+    peak : (n,) float64
+        The maximum of ``R`` over each box.
+    """
+    H, W = R.shape
+    words, counts, n_px = _mask_words(R, t, np.empty((1, 1), np.uint8), False, False)
+    e = np.empty(0, np.int64)
+    ef = np.empty(0)
+    if n_px == 0:
+        return 0, e, e, e, e, ef
+    ry, rx0, rx1, ffirst = _word_runs(words, counts, W, n_px)
+    n_runs = ry.size
+    # Background runs: the gaps between a line's runs (one more per line, at most).
+    left_bg = np.empty(n_runs, np.int64)   # background run just left of each run (-1: the border)
+    nb_max = n_runs + H
+    gy = np.empty(nb_max, np.int64)
+    gx0 = np.empty(nb_max, np.int64)
+    gx1 = np.empty(nb_max, np.int64)
+    bfirst = np.empty(H + 1, np.int64)
+    g = 0
+    for y in range(H):
+        bfirst[y] = g
+        x = 0
+        for j in range(ffirst[y], ffirst[y + 1]):
+            if rx0[j] > x:
+                gy[g], gx0[g], gx1[g] = y, x, rx0[j] - 1
+                g += 1
+            left_bg[j] = g - 1 if rx0[j] > 0 else -1
+            x = rx1[j] + 1
+        if x < W:
+            gy[g], gx0[g], gx1[g] = y, x, W - 1
+            g += 1
+    bfirst[H] = g
+    # Foreground: 8-connected runs join (root: least run).
+    parent = np.arange(n_runs)
+    for y in range(1, H):
+        i, i_end = ffirst[y - 1], ffirst[y]
+        k, k_end = ffirst[y], ffirst[y + 1]
+        while i < i_end and k < k_end:
+            if rx1[i] + 1 < rx0[k]:
+                i += 1
+            elif rx1[k] + 1 < rx0[i]:
+                k += 1
+            else:
+                a, b = _find(parent, i), _find(parent, k)
+                if a < b:
+                    parent[b] = a
+                elif b < a:
+                    parent[a] = b
+                if rx1[i] < rx1[k]:
+                    i += 1
+                else:
+                    k += 1
+    # Background: 4-connected runs join; regions reaching the frame border are outside
+    # every component (OpenCV pads the frame with zeros).
+    bpar = np.arange(g)
+    for y in range(1, H):
+        i, i_end = bfirst[y - 1], bfirst[y]
+        k, k_end = bfirst[y], bfirst[y + 1]
+        while i < i_end and k < k_end:
+            if gx1[i] < gx0[k]:
+                i += 1
+            elif gx1[k] < gx0[i]:
+                k += 1
+            else:
+                a, b = _find(bpar, i), _find(bpar, k)
+                if a < b:
+                    bpar[b] = a
+                elif b < a:
+                    bpar[a] = b
+                if gx1[i] < gx1[k]:
+                    i += 1
+                else:
+                    k += 1
+    outer = np.zeros(g, np.bool_)
+    for q in range(g):
+        if gy[q] == 0 or gy[q] == H - 1 or gx0[q] == 0 or gx1[q] == W - 1:
+            outer[_find(bpar, q)] = True
+    # Components: bounding boxes; a component whose first pixel (raster order) has a hole
+    # of another component on its left lies inside that hole.
+    x_lo = np.empty(n_runs, np.int64)
+    x_hi = np.empty(n_runs, np.int64)
+    y_hi = np.empty(n_runs, np.int64)
+    ext = np.zeros(n_runs, np.bool_)
+    for r in range(n_runs):
+        q = _find(parent, r)
+        if q == r:
+            x_lo[q], x_hi[q], y_hi[q] = rx0[r], rx1[r], ry[r]
+            ext[q] = left_bg[r] < 0 or outer[_find(bpar, left_bg[r])]
+        else:
+            x_lo[q] = min(x_lo[q], rx0[r])
+            x_hi[q] = max(x_hi[q], rx1[r])
+            y_hi[q] = max(y_hi[q], ry[r])
+    n = 0
+    for r in range(n_runs):
+        if parent[r] == r and ext[r]:
+            n += 1
+    bxs = np.empty(n, np.int64)
+    bys = np.empty(n, np.int64)
+    bws = np.empty(n, np.int64)
+    bhs = np.empty(n, np.int64)
+    pk = np.empty(n)
+    c = 0
+    for r in range(n_runs - 1, -1, -1):   # OpenCV lists the last found first
+        if parent[r] == r and ext[r]:
+            bxs[c], bys[c] = x_lo[r], ry[r]
+            bws[c], bhs[c] = x_hi[r] - x_lo[r] + 1, y_hi[r] - ry[r] + 1
+            m = R[ry[r], x_lo[r]]
+            for yy in range(ry[r], y_hi[r] + 1):
+                row = R[yy]
+                for xx in range(x_lo[r], x_hi[r] + 1):
+                    if row[xx] > m:
+                        m = row[xx]
+            pk[c] = m
+            c += 1
+    return n, bxs, bys, bws, bhs, pk
