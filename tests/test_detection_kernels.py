@@ -240,3 +240,59 @@ def test_external_blobs_are_opencvs_external_contours(seed):
         thr = float(rng.uniform(R.min(), R.max())) if thr is None else thr
         n, x, y, w, h, pk = frame_kernels.external_blobs(R, frame_kernels.native_threshold(R, thr))
         assert list(zip(x.tolist(), y.tolist(), w.tolist(), h.tolist(), pk.tolist())) == _blobs_reference(R, thr)
+
+
+def _merge_bands_reference(boxes, max_gap):
+    """combine._merge_bands as Python loops (the code the kernel replaced)."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        out = []
+        for b in sorted(boxes):
+            b0, b1, b2, b3 = b
+            b_band = b1 - b0 <= max_gap
+            for m in out:
+                m0, m1, m2, m3 = m
+                ov = min(b3, m3) - max(b2, m2)
+                gap = max(b0 - m1, m0 - b1)
+                if ov >= 0.5 * min(b3 - b2, m3 - m2) and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
+                    m[0], m[1], m[2], m[3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
+                    merged = True
+                    break
+            else:
+                out.append(b)
+        boxes = out
+    return [tuple(b) for b in boxes]
+
+
+def _merge_boxes_reference(boxes, max_gap):
+    """disc.merge_boxes as Python loops."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        out = []
+        for b in sorted(boxes):
+            for m in out:
+                if b[2] < m[3] and m[2] < b[3] and max(b[0] - m[1], m[0] - b[1]) <= max_gap:
+                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
+                    merged = True
+                    break
+            else:
+                out.append(b)
+        boxes = out
+    return [tuple(b) for b in boxes]
+
+
+def test_box_merging_kernels_are_the_python_loops():
+    rng = np.random.default_rng(5)
+    for trial in range(3000):
+        n, sc = int(rng.integers(0, 49)), int(rng.choice([20, 100, 400, 2000]))
+        r0, c0 = rng.integers(0, sc, n), rng.integers(0, sc, n)
+        boxes = [(int(a), int(a + rng.integers(1, sc // 4 + 2)), int(c), int(c + rng.integers(1, sc // 4 + 2)))
+                 for a, c in zip(r0, c0)]
+        gap = int(rng.choice([0, 8, 50, 200]))
+        arr = np.array(boxes, np.int64).reshape(-1, 4)
+        assert [tuple(b) for b in frame_kernels.merge_bands(arr, gap).tolist()] == _merge_bands_reference(boxes, gap)
+        assert [tuple(b) for b in frame_kernels.merge_boxes(arr, gap).tolist()] == _merge_boxes_reference(boxes, gap)

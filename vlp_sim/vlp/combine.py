@@ -89,27 +89,10 @@ def _merge_bands(boxes, max_gap):
     not chain windows across the frame."""
     if len(boxes) > 48:
         return _merge_bands_many(boxes, max_gap)
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        out = []
-        for b in sorted(boxes):
-            b0, b1, b2, b3 = b
-            b_band = b1 - b0 <= max_gap
-            for m in out:
-                m0, m1, m2, m3 = m
-                ov = (b3 if b3 < m3 else m3) - (b2 if b2 > m2 else m2)
-                gap = b0 - m1 if b0 - m1 > m0 - b1 else m0 - b1
-                wmin = b3 - b2 if b3 - b2 < m3 - m2 else m3 - m2
-                if ov >= 0.5 * wmin and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
-                    m[0], m[1], m[2], m[3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
-                    merged = True
-                    break
-            else:
-                out.append(b)
-        boxes = out
-    return [tuple(int(v) for v in b) for b in boxes]
+    # Pass by pass over the boxes sorted, each joined to the first merged one it
+    # qualifies with (frame_kernels.merge_bands).
+    B = frame_kernels.merge_bands(np.asarray(boxes, np.int64).reshape(-1, 4), int(max_gap))
+    return [tuple(b) for b in B.tolist()]
 
 
 def _merge_bands_many(boxes, max_gap):
@@ -367,8 +350,7 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     # clipped at black), on the sides inside the image (an LED cut by the image edge lies
     # on that side): a peak within 5 sigma (10^4 pixels' noise reaches ~4) is noise, not
     # light for another peel or an unexplained luminaire. Line sums are differences of
-    # the window's integral: exact in 32-bit integers for 8-bit windows (the cheapest),
-    # in float64 otherwise.
+    # the window's float64 integral, or, for 8-bit windows, sums of the pixels.
     inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
     if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
         # The levels in one compiled pass (frame_kernels.window_levels: the same values);
@@ -377,9 +359,10 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         peak, bg, p50, p75 = frame_kernels.window_levels(native, float(thr), *inside)
         if not peak > thr:
             return []
-        # (One contiguous copy: the kernels' loops vectorise on it.)
+        # (One contiguous copy: the kernels' loops vectorise on it.) The kernels sum the
+        # lines they measure from its pixels (disc_kernels.line_sum): no integral image.
         roi = np.ascontiguousarray(native)
-        S = cv2.integral(roi, sdepth=cv2.CV_32S)
+        S = roi
     else:
         peak = float(cv2.minMaxLoc(native)[1]) if native.flags.c_contiguous or roll_rows else float(native.max())
         if not peak > thr:

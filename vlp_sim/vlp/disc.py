@@ -105,8 +105,9 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
     ----------
     roi : (h, w) float32 or uint8
         The window (rolling frame).
-    S : (h + 1, w + 1) int32 or float64
-        ``cv2.integral`` of ``roi`` (line sums are differences of it).
+    S : (h + 1, w + 1) int32 or float64, or (h, w) uint8
+        ``cv2.integral`` of ``roi`` (line sums are differences of it), or the 8-bit
+        window itself (lines summed directly: :func:`vlp_sim.vlp.disc_kernels.line_sum`).
     bg : float
         Background level of the window.
     level : float
@@ -286,8 +287,9 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
 def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None):
     """All sharp discs in one candidate window ``roi`` (float32, or uint8; rolling frame) at ``box`` (r0, c0).
 
-    ``S``, ``cv2.integral`` of the window (any exact depth), and ``peak``, its maximum,
-    are computed when not given. ``budget`` (an object with ``take(cost) -> bool``,
+    ``S``, ``cv2.integral`` of the window (any exact depth) or the 8-bit window itself
+    (:func:`vlp_sim.vlp.disc_kernels.line_sum`), and ``peak``, its maximum, are computed
+    when not given. ``budget`` (an object with ``take(cost) -> bool``,
     :class:`vlp_sim.vlp.detection.WorkBudget`) is asked for :data:`DISC_COST` before each
     group of bands is measured; when it refuses, the window's analysis stops there.
     ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
@@ -364,19 +366,8 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
 
 
 def merge_boxes(boxes, max_gap):
-    """Union of boxes (r0, r1, c0, c1) that overlap across the lines and lie within ``max_gap`` lines."""
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        out = []
-        for b in sorted(boxes):
-            for m in out:
-                if b[2] < m[3] and m[2] < b[3] and max(b[0] - m[1], m[0] - b[1]) <= max_gap:
-                    m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
-                    merged = True
-                    break
-            else:
-                out.append(b)
-        boxes = out
-    return [tuple(int(v) for v in b) for b in boxes]
+    """Union of boxes (r0, r1, c0, c1) that overlap across the lines and lie within ``max_gap`` lines
+    (pass by pass over the boxes sorted, each joined to the first merged one it overlaps:
+    :func:`vlp_sim.vlp.frame_kernels.merge_boxes`)."""
+    B = frame_kernels.merge_boxes(np.asarray(boxes, np.int64).reshape(-1, 4), int(max_gap))
+    return [tuple(b) for b in B.tolist()]

@@ -19,14 +19,43 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
-__all__ = ["JIT", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse",
+__all__ = ["JIT", "line_sum", "bands", "solve3", "refine_circle", "group_points", "kasa", "fit_ellipse",
            "ellipse_extent", "group_bands"]
 
 #: Numba options of every kernel: cached on disk, GIL released, NumPy's error model
 #: (division by zero gives inf / nan as NumPy's would, no exception).
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def line_sum(S, W, r, a, e):
+    """Sum of pixels ``a:e`` (``a <= e``) of line ``r`` of a window of width ``W``: from
+    its integral image ``S`` ((h + 1, w + 1), any depth), or, when ``S`` is the 8-bit
+    window itself, summed directly (the same integer: only the lines measured are read,
+    instead of an integral of the whole window). Compiled per type of ``S``."""
+    i0 = r * (W + 1)
+    i1 = i0 + (W + 1)
+    return S.flat[i1 + e] - S.flat[i1 + a] - S.flat[i0 + e] + S.flat[i0 + a]
+
+
+@overload(line_sum, jit_options=JIT)
+def _line_sum_typed(S, W, r, a, e):
+    if isinstance(S.dtype, types.Integer) and S.dtype.bitwidth == 8:
+        def direct(S, W, r, a, e):
+            row = S[r]
+            t = 0
+            for x in range(a, e):
+                t += row[x]
+            return t
+        return direct
+
+    def integral(S, W, r, a, e):
+        i0 = r * (W + 1)
+        i1 = i0 + (W + 1)
+        return S.flat[i1 + e] - S.flat[i1 + a] - S.flat[i0 + e] + S.flat[i0 + a]
+    return integral
 
 
 @njit(**JIT)
@@ -37,8 +66,9 @@ def bands(roi, S, bg, rows, labs, jl, jr, cnt, edge_left, edge_right, ox, oy, d_
     ----------
     roi : (h, w) float32 or uint8
         The window.
-    S : (h + 1, w + 1) int32 or float64
-        Its ``cv2.integral``.
+    S : (h + 1, w + 1) int32 or float64, or (h, w) uint8
+        Its ``cv2.integral``, or, for an 8-bit window, the window itself
+        (:func:`line_sum`).
     bg : float
         Background level.
     rows, labs, jl, jr, cnt : int64 arrays
@@ -119,10 +149,7 @@ def bands(roi, S, bg, rows, labs, jl, jr, cnt, edge_left, edge_right, ox, oy, d_
             n_int = jr[i] - jl[i] - 1
             # Line level: mean of the chord interior (the end pixels are only partly covered).
             a_, e_ = min(jl[i] + 1, W), max(jr[i], 1)
-            i0 = r * (W + 1)
-            i1 = i0 + (W + 1)
-            lev = (S.flat[i1 + e_] - S.flat[i1 + a_] - S.flat[i0 + e_] + S.flat[i0 + a_]) / max(n_int, 1)
-            a2 = (lev - bg) if n_int >= 1 else 0.0
+            a2 = (line_sum(S, W, r, a_, e_) / max(n_int, 1) - bg) if n_int >= 1 else 0.0
             thr = bg + 0.5 * a2
             for side in range(2):
                 # Walk outwards to the first pixel under the line's own half level: short

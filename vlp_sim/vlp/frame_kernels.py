@@ -27,7 +27,9 @@ Every kernel here gives the result of the OpenCV / NumPy code it replaces bit fo
   vote) in one pass;
 - :func:`external_blobs` lists the candidate regions of the reduced frame as
   ``cv2.findContours(RETR_EXTERNAL)``, ``cv2.boundingRect`` and ``cv2.minMaxLoc``
-  list them, in one call.
+  list them, in one call;
+- :func:`merge_bands` and :func:`merge_boxes` join candidate boxes into windows as the
+  Python loops did, pass by pass.
 
 Numba options as in :mod:`vlp_sim.vlp.disc_kernels` (cached on disk, GIL released).
 """
@@ -40,7 +42,8 @@ from numba import njit
 
 from . import disc_kernels, profile_kernels
 
-__all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients", "external_blobs"]
+__all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients", "external_blobs", "merge_bands",
+           "merge_boxes"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -413,7 +416,7 @@ def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge
     edge_left, edge_right : bool
         False where the window's side is the image border.
     S, W, H : array, int, int
-        The window's integral and size.
+        The window's integral (or the 8-bit window: :func:`vlp_sim.vlp.disc_kernels.line_sum`) and size.
     d_min, d_max, bg : float
         Diameter range (px); background level.
 
@@ -737,3 +740,81 @@ def external_blobs(R, t):
             pk[c] = m
             c += 1
     return n, bxs, bys, bws, bhs, pk
+
+
+@njit(**JIT)
+def _sort_rows(B, n):
+    """Sorts the first n rows of B (k, 4) lexicographically, in place (insertion sort)."""
+    for i in range(1, n):
+        a0, a1, a2, a3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
+        j = i - 1
+        while j >= 0:
+            c0, c1, c2, c3 = B[j, 0], B[j, 1], B[j, 2], B[j, 3]
+            if (c0, c1, c2, c3) > (a0, a1, a2, a3):
+                B[j + 1, 0], B[j + 1, 1], B[j + 1, 2], B[j + 1, 3] = c0, c1, c2, c3
+                j -= 1
+            else:
+                break
+        B[j + 1, 0], B[j + 1, 1], B[j + 1, 2], B[j + 1, 3] = a0, a1, a2, a3
+
+@njit(**JIT)
+def merge_bands(boxes, max_gap):
+    """:func:`vlp_sim.vlp.combine._merge_bands`' greedy union of (n, 4) int64 boxes
+    (r0, r1, c0, c1), pass by pass over the boxes sorted, as the Python did it."""
+    B = boxes.copy()
+    n = B.shape[0]
+    out = np.empty_like(B)
+    merged = True
+    while merged and n > 1:
+        merged = False
+        _sort_rows(B, n)
+        k = 0
+        for i in range(n):
+            b0, b1, b2, b3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
+            b_band = b1 - b0 <= max_gap
+            joined = False
+            for q in range(k):
+                m0, m1, m2, m3 = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
+                ov = min(b3, m3) - max(b2, m2)
+                gap = max(b0 - m1, m0 - b1)
+                wmin = min(b3 - b2, m3 - m2)
+                if ov >= 0.5 * wmin and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
+                    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
+                    merged = True
+                    joined = True
+                    break
+            if not joined:
+                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = b0, b1, b2, b3
+                k += 1
+        B[:k] = out[:k]
+        n = k
+    return B[:n].copy()
+
+@njit(**JIT)
+def merge_boxes(boxes, max_gap):
+    """:func:`vlp_sim.vlp.disc.merge_boxes`' greedy union of (n, 4) int64 boxes, pass by
+    pass over the boxes sorted, as the Python did it."""
+    B = boxes.copy()
+    n = B.shape[0]
+    out = np.empty_like(B)
+    merged = True
+    while merged and n > 1:
+        merged = False
+        _sort_rows(B, n)
+        k = 0
+        for i in range(n):
+            b0, b1, b2, b3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
+            joined = False
+            for q in range(k):
+                m0, m1, m2, m3 = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
+                if b2 < m3 and m2 < b3 and max(b0 - m1, m0 - b1) <= max_gap:
+                    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
+                    merged = True
+                    joined = True
+                    break
+            if not joined:
+                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = b0, b1, b2, b3
+                k += 1
+        B[:k] = out[:k]
+        n = k
+    return B[:n].copy()

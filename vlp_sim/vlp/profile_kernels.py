@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .disc_kernels import JIT, solve3
+from .disc_kernels import JIT, line_sum, solve3
 
 __all__ = ["circle_profile", "chord_profile", "stripe_profile", "circle_stripes", "chord_stripes", "envelope_tops",
            "normalised_profile"]
@@ -33,10 +33,8 @@ def _levels(S, W, rows, a, e, bg):
         nn = e[i] - a[i]
         if nn >= 2:
             ai, ei = np.int64(a[i]), np.int64(e[i])
-            i0 = rows[i] * (W + 1)
-            i1 = i0 + (W + 1)
             vr[j], nv[j] = rows[i], nn
-            lev[j] = (S.flat[i1 + ei] - S.flat[i1 + ai] - S.flat[i0 + ei] + S.flat[i0 + ai]) / nn - bg
+            lev[j] = line_sum(S, W, rows[i], ai, ei) / nn - bg
             j += 1
     return vr, nv, lev
 
