@@ -181,6 +181,15 @@ def _group_bands(B, max_groups: int = 32, budget=None):
     return groups
 
 
+def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, budget, min_px):
+    """One peel (:func:`vlp_sim.vlp.frame_kernels.peel_fit`): bands, groups and each group's fit."""
+    return frame_kernels.peel_fit(
+        roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S,
+        float(bg), bool(edge_valid[0]), bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK,
+        32, budget.left if budget is not None else math.inf, ELLIPSE_COST, DISC_COST if budget is not None else 0.0,
+        float(MAX_DARK_GAP), _BLURRED, float(d_min))
+
+
 def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
     H, W = roi.shape
@@ -193,12 +202,22 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     # the rolling axis each line mixes with its neighbours, so lines on a stripe's ramp
     # see the chords of the brighter lines next to them: only the lines near full level
     # are fitted when there are enough of them.
-    (status, x, y, edge_w, top, bottom, left, right, widest, n_bright, touch_any, fitted, cx, cy, r, rms, gain,
-     *prof) = frame_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
-                                      float(origin[0]), float(origin[1]), _BLURRED, bool(B.edge_valid[0]),
-                                      bool(B.edge_valid[1]), S, W, H, float(d_min), float(d_max), float(bg))
+    res = frame_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
+                                  float(origin[0]), float(origin[1]), _BLURRED, bool(B.edge_valid[0]),
+                                  bool(B.edge_valid[1]), S, W, H, float(d_min), float(d_max), float(bg))
+    return _disc(res[0], res[1], res[2], res[3:17], list(res[17:]), roi.shape, S, bg, box, img_shape, d_min, d_max)
+
+
+def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
+    """The detection record of a group fitted by :func:`vlp_sim.vlp.frame_kernels.fit_group`
+    (``status``, chord ends ``x``, ``y``, scalars ``sc``: edge_w ... gain, and the stripe
+    profile and its scalars ``prof``); None when it is no LED."""
     if status in (0, 1, 4, 5):
         return None
+    H, W = shape_w
+    edge_w, top, bottom, left, right, widest, n_bright, touch_any, fitted, cx, cy, r, rms, gain = sc
+    top, bottom, n_bright = int(top), int(bottom), int(n_bright)
+    touch_any, fitted = bool(touch_any), bool(fitted)
     span = bottom - top + 1
     shape = ("circle", cx, cy, r)
     a_ax = b_ax = ext_c = ext_r = r
@@ -243,6 +262,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
         lev_min = prof.pop()
         prof = prof[:3] + [True] + prof[3:]
     vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = prof
+    n_on, n_edges = int(n_on), int(n_edges)
     sharp_lim = max(3.0, 0.2 * r)
     sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) ** 2
     if not ok:
@@ -323,8 +343,8 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         use_free = free is not None
         if free is None:
             free = np.empty((H, W), np.uint8)   # the first peel writes it whole
-        status, n_px, B = _bands(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_max)
-        if status in (0, 1):
+        res = _peel(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_min, d_max, budget, 6)
+        if res[0] in (0, 1):
             # Fewer than 6 pixels: a few hot pixels set the maximum; along a line the
             # LED is uniform, so a 1 x 5 mean finds its level without smearing the stripes.
             sm = cv2.blur(roi.astype(np.float32, copy=False), (5, 1)) if W >= 5 else roi
@@ -333,24 +353,30 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
                 # (What is left is light the LEDs throw on walls next to them, up to ~10 %
                 # of their level, not another LED.)
                 break
-            status, n_px, B = _bands(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin,
-                                     d_max, min_px=0)
+            res = _peel(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_min, d_max,
+                        budget, 0)
+        (status, n_px, n_bands, n_all, n_grouped, left, refused, n_done, stopped, gstat, gsc, goff, xs, ys, poff,
+         vr, nv, lev) = res
         if first is None:
             first = peak - bg
         if status in (0, 2):
             break   # nothing set, or texture (more than MAX_BANDS components)
-        if B is None:
+        if status == 4 or n_bands == 0:
             clean = False   # fewer than 3 pixels, or no band left
             continue
-        if B.n != B.n_all:
+        if budget is not None:
+            budget.left = left
+            budget.refused += refused
+        if n_bands != n_all:
             clean = False   # specks dropped: bright pixels no disc will explain
-        groups = _group_bands(B, budget=budget)
-        if sum(len(g) for g in groups) != B.n:
-            clean = False
-        for idx in groups:
-            if budget is not None and not budget.take(DISC_COST):
-                return out
-            m = measure(B, idx, roi, S, bg, origin, (r0, c0), img_shape, d_min, d_max)
+        if n_grouped != n_bands:
+            clean = False   # too many groups: a textured surface
+        rows = gsc.tolist()
+        for g in range(n_done):
+            sc = rows[g]
+            q0, q1, p0, p1 = goff[g], goff[g + 1], poff[g], poff[g + 1]
+            m = _disc(int(gstat[g]), xs[q0:q1], ys[q0:q1], sc[:14], [vr[p0:p1], nv[p0:p1], lev[p0:p1]] + sc[14:],
+                      (H, W), S, bg, (r0, c0), img_shape, d_min, d_max)
             if m is None:
                 clean = False
                 continue
@@ -359,6 +385,8 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
             rad = max(m["ext_r"], m["ext_c"]) + 3
             centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
             cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
+        if stopped:
+            return out   # the work budget refused the next group
     return out
 
 

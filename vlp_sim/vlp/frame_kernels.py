@@ -43,7 +43,7 @@ from numba import njit
 from . import disc_kernels, profile_kernels
 
 __all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "window_levels", "peel", "fit_group", "axis_gradients", "external_blobs", "merge_bands",
-           "merge_boxes"]
+           "merge_boxes", "peel_fit"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -818,3 +818,111 @@ def merge_boxes(boxes, max_gap):
         B[:k] = out[:k]
         n = k
     return B[:n].copy()
+
+
+@njit(**JIT)
+def peel_fit(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_right, ox, oy, d_max, walk,
+             max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min):
+    """One peel of the sharp-disc path through to each group's circle and stripes.
+
+    :func:`peel`, :func:`vlp_sim.vlp.disc_kernels.group_bands` and :func:`fit_group` for
+    each group in turn, in one call, with the work budget as
+    :func:`vlp_sim.vlp.disc.analyse_window` spends it: ellipses tried while grouping
+    cost ``ellipse_cost``, each group measured ``disc_cost``; the first group refused
+    stops the peel (``stopped``).
+
+    Returns
+    -------
+    status, n_px : int
+        As :func:`peel`'s.
+    n_bands, n_all, n_grouped : int
+        Bands kept, bands found, bands placed in groups (0 when the groups were too many).
+    left, refused : float, int
+        Budget left; steps refused (ellipses and groups).
+    n_done, stopped : int, bool
+        Groups measured; whether a group was refused.
+    gstat : (n_done,) int64
+        :func:`fit_group`'s status of each group.
+    gsc : (n_done, 22) float64
+        Its scalars: edge_w, top, bottom, left, right, widest, n_bright, touch, fitted,
+        cx, cy, r, rms, gain, plateau, n_on, P, Wd, n_edges, P_se, rise, level_min.
+    goff, xs, ys : arrays
+        Chord ends fitted of group g: ``xs[goff[g]:goff[g + 1]]`` (and ``ys``).
+    poff, vr, nv, lev : arrays
+        Stripe profile of group g (status 2): ``vr[poff[g]:poff[g + 1]]`` and so on.
+    """
+    H, W = roi.shape
+    status, n_px, n_all, extent, ends, ok, band, mom = peel(roi, level, free, use_free, min_px, max_bands, S, bg,
+                                                            edge_left, edge_right, ox, oy, d_max, walk)
+    n_bands = extent.shape[1]
+    left = budget_left
+    refused = 0
+    n_done = 0
+    stopped = False
+    n_grouped = 0
+    n_groups = 0
+    group = np.empty(0, np.int64)
+    order = np.empty(0, np.int64)
+    if status == 3 and n_bands > 0:
+        group, n_groups, order, too_many, left, refused = disc_kernels.group_bands(
+            extent, mom, ends, ok, band, max_groups, left, ellipse_cost, max_dark_gap)
+        if too_many:
+            n_groups = 0
+        else:
+            n_grouped = order.size
+    # Each group's bands, in the order they were placed.
+    gsize = np.zeros(n_groups + 1, np.int64)
+    for i in order:
+        if n_groups > 0:
+            gsize[group[i] + 1] += 1
+    for g in range(n_groups):
+        gsize[g + 1] += gsize[g]
+    members = np.empty(max(gsize[n_groups], 0), np.int64)
+    fill = gsize[:n_groups].copy()
+    for i in order:
+        if n_groups > 0:
+            members[fill[group[i]]] = i
+            fill[group[i]] += 1
+    gstat = np.zeros(n_groups, np.int64)
+    gsc = np.full((n_groups, 22), np.nan)
+    goff = np.zeros(n_groups + 1, np.int64)
+    poff = np.zeros(n_groups + 1, np.int64)
+    xs = np.empty(2 * ends.shape[1] + 1)
+    ys = np.empty(2 * ends.shape[1] + 1)
+    n_prof = 0
+    vr = np.empty(0, np.int64)
+    nv = np.empty(0)
+    lev = np.empty(0)
+    for g in range(n_groups):
+        if left < disc_cost:
+            refused += 1
+            stopped = True
+            break
+        left -= disc_cost
+        res = fit_group(ends, ok, band, mom, extent, members[gsize[g]:gsize[g + 1]], ox, oy, blurred, edge_left,
+                        edge_right, S, W, H, d_min, d_max, bg)
+        gstat[g] = res[0]
+        x, y = res[1], res[2]
+        goff[g + 1] = goff[g] + x.size
+        xs[goff[g]:goff[g + 1]] = x
+        ys[goff[g]:goff[g + 1]] = y
+        row = gsc[g]
+        row[0], row[1], row[2], row[3], row[4], row[5], row[6] = res[3], res[4], res[5], res[6], res[7], res[8], res[9]
+        row[7], row[8], row[9], row[10], row[11], row[12], row[13] = (res[10], res[11], res[12], res[13], res[14],
+                                                                       res[15], res[16])
+        row[14], row[15], row[16], row[17] = res[20], res[21], res[22], res[23]
+        row[18], row[19], row[20], row[21] = res[24], res[25], res[26], res[27]
+        gvr, gnv, glev = res[17], res[18], res[19]
+        m = gvr.size
+        if n_prof + m > vr.size:
+            cap = max(2 * vr.size, n_prof + m, 64)
+            vr2, nv2, lev2 = np.empty(cap, np.int64), np.empty(cap), np.empty(cap)
+            vr2[:n_prof], nv2[:n_prof], lev2[:n_prof] = vr[:n_prof], nv[:n_prof], lev[:n_prof]
+            vr, nv, lev = vr2, nv2, lev2
+        vr[n_prof:n_prof + m], nv[n_prof:n_prof + m], lev[n_prof:n_prof + m] = gvr, gnv, glev
+        n_prof += m
+        poff[g + 1] = n_prof
+        n_done += 1
+    return (status, n_px, n_bands, n_all, n_grouped, left, refused, n_done, stopped, gstat[:n_done], gsc[:n_done],
+            goff[:n_done + 1], xs[:goff[n_done]], ys[:goff[n_done]], poff[:n_done + 1], vr[:n_prof], nv[:n_prof],
+            lev[:n_prof])
