@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vlp_sim.vlp import disc_kernels, frame_kernels, profile_kernels, stripes
+from vlp_sim.vlp import disc_kernels, frame_kernels, profile_kernels, stripes, window_kernels
 from vlp_sim.vlp.candidates import Frame
 
 
@@ -72,10 +72,10 @@ def test_histogram_levels_are_the_sorted_ones(seed):
             ring = np.concatenate((img[0], img[-1], img[:, 0], img[:, -1])).astype(np.float32)
             sides = [a for a, ok in zip((img[0], img[-1], img[:, 0], img[:, -1]), inside) if ok]
             inner = np.concatenate(sides).astype(np.float32) if sides else ring[:1]
-            got = frame_kernels.window_levels(img, -1.0, *inside)
+            got = window_kernels.window_levels(img, -1.0, *inside)
             assert got == (float(img.max()), float(np.sort(ring)[ring.size // 2]),
                            float(np.sort(inner)[inner.size // 2]), float(np.sort(inner)[(3 * inner.size) // 4]))
-        assert math.isnan(frame_kernels.window_levels(img, 255.0, True, True, True, True)[1])
+        assert math.isnan(window_kernels.window_levels(img, 255.0, True, True, True, True)[1])
 
 
 def _line_runs_reference(binary):
@@ -106,7 +106,7 @@ def test_peel_labels_and_bands_as_connected_components(seed):
         got_free = free.copy() if use_free else rng.integers(0, 2, (h, w), dtype=np.uint8)
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
         bg = float(np.median(roi))
-        status, n_px, *got = frame_kernels.peel(roi, frame_kernels.native_threshold(roi, level), got_free, use_free,
+        status, n_px, *got = window_kernels.peel(roi, frame_kernels.native_threshold(roi, level), got_free, use_free,
                                                 0, 2048, S, bg, True, False,
                                                 0.5 * w, 0.5 * h, 1e9, 4)
         assert n_px == int(binary.sum())
@@ -134,13 +134,13 @@ def test_peel_stops_on_few_pixels_and_on_texture():
     free = np.ones((40, 40), np.uint8)
     S = cv2.integral(roi, sdepth=cv2.CV_64F)
     args = (S, 0.0, True, True, 20.0, 20.0, 1e9, 4)
-    assert frame_kernels.peel(roi, np.float32(50), free, True, 6, 2048, *args)[:2] == (1, 4)
+    assert window_kernels.peel(roi, np.float32(50), free, True, 6, 2048, *args)[:2] == (1, 4)
     assert free.all()   # nothing changed
-    assert frame_kernels.peel(roi, np.float32(50), free, False, 6, 2048, *args)[:2] == (1, 4)
+    assert window_kernels.peel(roi, np.float32(50), free, False, 6, 2048, *args)[:2] == (1, 4)
     assert free.sum() == free.size - 4   # written whole
     free[:] = 1
     roi[::2, ::2] = 100.0   # 400 isolated pixels: more components than allowed
-    assert frame_kernels.peel(roi, np.float32(50), free, False, 0, 100, *args)[0] == 2
+    assert window_kernels.peel(roi, np.float32(50), free, False, 0, 100, *args)[0] == 2
 
 
 def test_circle_fits_recover_a_circle():

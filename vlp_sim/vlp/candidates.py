@@ -8,9 +8,10 @@ reduced copy and votes on the readout direction.
   uint16, float): grey crops are converted on demand, so a 33.6 MP colour photo is
   never converted to grey as a whole.
 - :meth:`Frame.reduced` averages it down by ``s`` (a power of two) with successive
-  2x2 ``cv2.INTER_AREA`` steps (OpenCV's fast path: about one threshold pass over
-  the frame in all, where one direct 4x or 8x area resize costs 1.2-5 passes), and
-  converts only the reduced copy to grey. Averaging, not sampling: stripes of any
+  rounded 2x2 means (OpenCV's ``cv2.resize`` at exactly half size, where one direct 4x
+  or 8x area resize costs 1.2-5 threshold passes; for 8-bit grey frames two or three
+  levels at once on 64-bit words, :func:`vlp_sim.vlp.frame_kernels.halve_u8`, the same
+  bits in about one read of the frame), and converts only the reduced copy to grey. Averaging, not sampling: stripes of any
   period average to their duty times the LED's level instead of aliasing away.
 - :func:`find_blobs` lists the connected regions of the reduced copy above a
   threshold (outer contours, as ``cv2.findContours`` lists them:

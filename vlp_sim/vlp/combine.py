@@ -40,7 +40,7 @@ import math
 import cv2
 import numpy as np
 
-from . import envelope, frame_kernels
+from . import envelope, frame_kernels, window_kernels
 from .candidates import split_large
 from .disc import analyse_window, merge_boxes
 from .stripes import measure_stripes
@@ -353,10 +353,10 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     # the window's float64 integral, or, for 8-bit windows, sums of the pixels.
     inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
     if native.dtype == np.uint8 and native.size * 255 < 2 ** 31:
-        # The levels in one compiled pass (frame_kernels.window_levels: the same values);
+        # The levels in one compiled pass (window_kernels.window_levels: the same values);
         # the sharp-disc path reads the 8-bit pixels themselves, and a float copy is made
         # only for the envelope path.
-        peak, bg, p50, p75 = frame_kernels.window_levels(native, float(thr), *inside)
+        peak, bg, p50, p75 = window_kernels.window_levels(native, float(thr), *inside)
         if not peak > thr:
             return []
         # (One contiguous copy: the kernels' loops vectorise on it.) The kernels sum the

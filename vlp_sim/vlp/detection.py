@@ -94,9 +94,9 @@ __all__ = ["LedObservation", "detect_leds", "compile_kernels", "work_limit", "Wo
 #: :class:`WorkBudget` (one unit: about one window's sharp-disc
 #: pass): a base (a frame of nine peaked, glowing bulbs needs ~80-100) plus a share
 #: per megapixel (the development photos use up to 419 of their 1838; a 1024 x 768 hall
-#: frame of 15 luminaires 187 of its 199). Measured bound:
-#: no hostile frame costs more than ~91 clean frames at 512 x 384, ~84 at
-#: 2048 x 1536 (docs/design.md section 15).
+#: frame of 15 luminaires 187 of its 199). The stated bound of docs/design.md
+#: section 15 (no hostile frame over 100 clean frames) held at these limits before the
+#: clean path was compiled; it does not today (the figures are there).
 WORK_UNITS_BASE = 160.0
 WORK_UNITS_PER_MP = 50.0
 

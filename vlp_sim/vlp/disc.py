@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from . import disc_kernels as kernels
-from . import frame_kernels, profile_kernels
+from . import frame_kernels, profile_kernels, window_kernels
 
 __all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
@@ -99,7 +99,7 @@ class _Bands:
 def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf, min_px=6):
     """One peel: the pixels above ``level`` (where ``free``, when ``use_free``), their
     8-connected components, and the sub-pixel chord ends of every component's lines
-    (:func:`vlp_sim.vlp.frame_kernels.peel`, in one pass).
+    (:func:`vlp_sim.vlp.window_kernels.peel`, in one pass).
 
     Parameters
     ----------
@@ -131,7 +131,7 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
     Returns
     -------
     (status, n_px, _Bands or None)
-        ``status`` as :func:`vlp_sim.vlp.frame_kernels.peel`'s; ``n_px`` the set pixels. The bands are None unless status
+        ``status`` as :func:`vlp_sim.vlp.window_kernels.peel`'s; ``n_px`` the set pixels. The bands are None unless status
         is 3 and a band is left after specks (fewer than 3 pixels or 2 columns) and
         bands that cannot be part of a disc (filling under 40 % of their box, or larger
         than ``d_max``: texture and lit surfaces, left to the envelope path) are
@@ -139,7 +139,7 @@ def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf
         walking up to :data:`_WALK` pixels out from the run (short or blurred lines sit
         below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
     """
-    status, n_px, n_all, extent, ends, ok, band, mom = frame_kernels.peel(
+    status, n_px, n_all, extent, ends, ok, band, mom = window_kernels.peel(
         roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S, float(bg), bool(edge_valid[0]),
         bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK)
     if status != 3 or extent.shape[1] == 0:
@@ -182,8 +182,8 @@ def _group_bands(B, max_groups: int = 32, budget=None):
 
 
 def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, budget, min_px):
-    """One peel (:func:`vlp_sim.vlp.frame_kernels.peel_fit`): bands, groups and each group's fit."""
-    return frame_kernels.peel_fit(
+    """One peel (:func:`vlp_sim.vlp.window_kernels.peel_fit`): bands, groups and each group's fit."""
+    return window_kernels.peel_fit(
         roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S,
         float(bg), bool(edge_valid[0]), bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK,
         32, budget.left if budget is not None else math.inf, ELLIPSE_COST, DISC_COST if budget is not None else 0.0,
@@ -194,7 +194,7 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     """Disc fit and stripe features of one group of bands; None when it is no LED."""
     H, W = roi.shape
     # The circle fit and, unless an ellipse is to be tried, the stripes, in one call
-    # (frame_kernels.fit_group): a group's ends (their rim width: px, ~1.5 for a sharp
+    # (window_kernels.fit_group): a group's ends (their rim width: px, ~1.5 for a sharp
     # antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit
     # wall ramps over much of its radius), Kasa then Gauss-Newton. One thin band does
     # not fix the curvature: its widest chord is taken as the diameter through its
@@ -202,14 +202,14 @@ def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
     # the rolling axis each line mixes with its neighbours, so lines on a stripe's ramp
     # see the chords of the brighter lines next to them: only the lines near full level
     # are fitted when there are enough of them.
-    res = frame_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
+    res = window_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
                                   float(origin[0]), float(origin[1]), _BLURRED, bool(B.edge_valid[0]),
                                   bool(B.edge_valid[1]), S, W, H, float(d_min), float(d_max), float(bg))
     return _disc(res[0], res[1], res[2], res[3:17], list(res[17:]), roi.shape, S, bg, box, img_shape, d_min, d_max)
 
 
 def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
-    """The detection record of a group fitted by :func:`vlp_sim.vlp.frame_kernels.fit_group`
+    """The detection record of a group fitted by :func:`vlp_sim.vlp.window_kernels.fit_group`
     (``status``, chord ends ``x``, ``y``, scalars ``sc``: edge_w ... gain, and the stripe
     profile and its scalars ``prof``); None when it is no LED."""
     if status in (0, 1, 4, 5):

@@ -74,7 +74,7 @@ def bands(roi, S, bg, rows, labs, jl, jr, cnt, edge_left, edge_right, ox, oy, d_
     rows, labs, jl, jr, cnt : int64 arrays
         Per (component, line), sorted by (component, line): line, component label,
         first and last pixel of the component on the line, its pixel count there
-        (:func:`vlp_sim.vlp.frame_kernels.peel`).
+        (:func:`vlp_sim.vlp.window_kernels.peel`).
     edge_left, edge_right : bool
         False where the window's side is the image border.
     ox, oy : float
