@@ -98,17 +98,22 @@ def _halve3(a64):
     H, W8 = a64.shape
     ho = H >> 3
     out = np.empty((ho, W8), np.uint8)
+    # (Means stored as words, then narrowed to bytes in a loop of their own: ~6 % faster
+    # than storing each byte from the word arithmetic.)
+    tmp = np.empty(W8, np.uint64)
     two = np.uint64(2)
     for i in range(ho):
         b = 8 * i
         r0, r1, r2, r3 = a64[b], a64[b + 1], a64[b + 2], a64[b + 3]
         r4, r5, r6, r7 = a64[b + 4], a64[b + 5], a64[b + 6], a64[b + 7]
-        o = out[i]
         for j in range(W8):
             s = (_level2(_level1(r0[j], r1[j]), _level1(r2[j], r3[j]))
                  + _level2(_level1(r4[j], r5[j]), _level1(r6[j], r7[j])))
             s = (s & _M32) + (s >> np.uint64(32))
-            o[j] = np.uint8((s + two) >> two)
+            tmp[j] = (s + two) >> two
+        o = out[i]
+        for j in range(W8):
+            o[j] = np.uint8(tmp[j])
     return out
 
 
