@@ -242,32 +242,9 @@ def test_external_blobs_are_opencvs_external_contours(seed):
         assert list(zip(x.tolist(), y.tolist(), w.tolist(), h.tolist(), pk.tolist())) == _blobs_reference(R, thr)
 
 
-def _merge_bands_reference(boxes, max_gap):
-    """combine._merge_bands as Python loops (the code the kernel replaced)."""
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        out = []
-        for b in sorted(boxes):
-            b0, b1, b2, b3 = b
-            b_band = b1 - b0 <= max_gap
-            for m in out:
-                m0, m1, m2, m3 = m
-                ov = min(b3, m3) - max(b2, m2)
-                gap = max(b0 - m1, m0 - b1)
-                if ov >= 0.5 * min(b3 - b2, m3 - m2) and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
-                    m[0], m[1], m[2], m[3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
-                    merged = True
-                    break
-            else:
-                out.append(b)
-        boxes = out
-    return [tuple(b) for b in boxes]
-
-
-def _merge_boxes_reference(boxes, max_gap):
-    """disc.merge_boxes as Python loops."""
+def _greedy_union_reference(boxes, joins):
+    """The Python loops the merging kernels replaced: pass by pass over the boxes sorted,
+    each joined to the first merged box ``joins(b, m)`` accepts, until a pass joins none."""
     boxes = [list(b) for b in boxes]
     merged = True
     while merged and len(boxes) > 1:
@@ -275,7 +252,7 @@ def _merge_boxes_reference(boxes, max_gap):
         out = []
         for b in sorted(boxes):
             for m in out:
-                if b[2] < m[3] and m[2] < b[3] and max(b[0] - m[1], m[0] - b[1]) <= max_gap:
+                if joins(b, m):
                     m[0], m[1], m[2], m[3] = min(m[0], b[0]), max(m[1], b[1]), min(m[2], b[2]), max(m[3], b[3])
                     merged = True
                     break
@@ -283,6 +260,21 @@ def _merge_boxes_reference(boxes, max_gap):
                 out.append(b)
         boxes = out
     return [tuple(b) for b in boxes]
+
+
+def _merge_bands_reference(boxes, max_gap):
+    """combine._merge_bands' rule."""
+    def joins(b, m):
+        band = b[1] - b[0] <= max_gap and m[1] - m[0] <= max_gap
+        return (min(b[3], m[3]) - max(b[2], m[2]) >= 0.5 * min(b[3] - b[2], m[3] - m[2])
+                and max(b[0] - m[1], m[0] - b[1]) <= (max_gap if band else 8))
+    return _greedy_union_reference(boxes, joins)
+
+
+def _merge_boxes_reference(boxes, max_gap):
+    """disc.merge_boxes' rule."""
+    return _greedy_union_reference(
+        boxes, lambda b, m: b[2] < m[3] and m[2] < b[3] and max(b[0] - m[1], m[0] - b[1]) <= max_gap)
 
 
 def test_box_merging_kernels_are_the_python_loops():

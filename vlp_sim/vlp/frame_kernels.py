@@ -34,7 +34,8 @@ import numpy as np
 from numba import njit
 
 __all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "axis_gradients", "external_blobs",
-           "merge_bands", "merge_boxes", "kth", "find_root", "mask_words", "word_runs"]
+           "merge_bands", "merge_boxes", "kth", "find_root", "join_runs", "mask_words",
+           "word_runs"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -199,6 +200,34 @@ def find_root(parent, i):
 
 
 @njit(**JIT)
+def join_runs(first, x0, x1, n, reach):
+    """Union-find over ``n`` runs (first and last pixel ``x0``, ``x1``, line by line:
+    ``first[y]`` the first run of line y, ``first[H]`` = n) joining runs of neighbouring
+    lines that overlap, or that come within ``reach`` pixels (1: 8-connected, 0:
+    4-connected). Returns the parents (the root of a set is its least run)."""
+    parent = np.arange(n)
+    for y in range(1, first.size - 1):
+        i, i_end = first[y - 1], first[y]
+        k, k_end = first[y], first[y + 1]
+        while i < i_end and k < k_end:
+            if x1[i] + reach < x0[k]:
+                i += 1
+            elif x1[k] + reach < x0[i]:
+                k += 1
+            else:
+                a, b = find_root(parent, i), find_root(parent, k)
+                if a < b:
+                    parent[b] = a
+                elif b < a:
+                    parent[a] = b
+                if x1[i] < x1[k]:
+                    i += 1
+                else:
+                    k += 1
+    return parent
+
+
+@njit(**JIT)
 def axis_gradients(g):
     """Summed absolute differences of neighbouring pixels along v and along u of an
     8-bit (h, w) array, as ``cv2.norm(g[1:], g[:-1], cv2.NORM_L1)`` and
@@ -356,47 +385,11 @@ def external_blobs(R, t):
             gy[g], gx0[g], gx1[g] = y, x, W - 1
             g += 1
     bfirst[H] = g
-    # Foreground: 8-connected runs join (root: least run).
-    parent = np.arange(n_runs)
-    for y in range(1, H):
-        i, i_end = ffirst[y - 1], ffirst[y]
-        k, k_end = ffirst[y], ffirst[y + 1]
-        while i < i_end and k < k_end:
-            if rx1[i] + 1 < rx0[k]:
-                i += 1
-            elif rx1[k] + 1 < rx0[i]:
-                k += 1
-            else:
-                a, b = find_root(parent, i), find_root(parent, k)
-                if a < b:
-                    parent[b] = a
-                elif b < a:
-                    parent[a] = b
-                if rx1[i] < rx1[k]:
-                    i += 1
-                else:
-                    k += 1
-    # Background: 4-connected runs join; regions reaching the frame border are outside
-    # every component (OpenCV pads the frame with zeros).
-    bpar = np.arange(g)
-    for y in range(1, H):
-        i, i_end = bfirst[y - 1], bfirst[y]
-        k, k_end = bfirst[y], bfirst[y + 1]
-        while i < i_end and k < k_end:
-            if gx1[i] < gx0[k]:
-                i += 1
-            elif gx1[k] < gx0[i]:
-                k += 1
-            else:
-                a, b = find_root(bpar, i), find_root(bpar, k)
-                if a < b:
-                    bpar[b] = a
-                elif b < a:
-                    bpar[a] = b
-                if gx1[i] < gx1[k]:
-                    i += 1
-                else:
-                    k += 1
+    # Foreground runs join 8-connected; background runs 4-connected, and background
+    # regions reaching the frame border are outside every component (OpenCV pads the
+    # frame with zeros).
+    parent = join_runs(ffirst, rx0, rx1, n_runs, 1)
+    bpar = join_runs(bfirst, gx0, gx1, g, 0)
     outer = np.zeros(g, np.bool_)
     for q in range(g):
         if gy[q] == 0 or gy[q] == H - 1 or gx0[q] == 0 or gx1[q] == W - 1:

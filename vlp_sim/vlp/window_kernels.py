@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from . import disc_kernels, profile_kernels
-from .frame_kernels import JIT, find_root, kth, mask_words, word_runs
+from .frame_kernels import JIT, find_root, join_runs, kth, mask_words, word_runs
 
 __all__ = ["window_levels", "peel", "fit_group", "peel_fit"]
 
@@ -143,25 +143,7 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
     bx = rx0.min()
     by = ry[0]
     # 8-connected runs of neighbouring lines join; the root of a set is its least run.
-    parent = np.arange(n_runs)
-    for y in range(1, H):
-        i, i_end = first[y - 1], first[y]
-        k, k_end = first[y], first[y + 1]
-        while i < i_end and k < k_end:
-            if rx1[i] + 1 < rx0[k]:
-                i += 1
-            elif rx1[k] + 1 < rx0[i]:
-                k += 1
-            else:
-                a, b = find_root(parent, i), find_root(parent, k)
-                if a < b:
-                    parent[b] = a
-                elif b < a:
-                    parent[a] = b
-                if rx1[i] < rx1[k]:
-                    i += 1
-                else:
-                    k += 1
+    parent = join_runs(first, rx0, rx1, n_runs, 1)
     # Each component's first 2 x 2 block of the bounding box, in raster order of blocks.
     big = np.int64(1) << 62
     comp_key = np.full(n_runs, big, np.int64)
