@@ -8,9 +8,10 @@ fit the whole disc through the sub-pixel chord ends, even where its top or botto
 lies in a dark stripe; and measure the stripes on the on-fraction profile. A
 second, dimmer LED in the window is searched for after blanking the first.
 
-Length: the sharp-disc path is one algorithm whose pieces share the per-line band
-arrays (:class:`_Bands`) and the window's integral image; splitting it would
-spread one data structure over several files.
+The per-pixel and per-line work is compiled (:mod:`vlp_sim.vlp.window_kernels`: one
+call per peel through bands, groups and each group's circle and stripes); this module
+keeps the decisions between peels, the ellipse of a tilted disc and the record of each
+disc.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import numpy as np
 from . import disc_kernels as kernels
 from . import frame_kernels, profile_kernels, window_kernels
 
-__all__ = ["analyse_window", "measure", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
+__all__ = ["analyse_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
@@ -31,7 +32,7 @@ _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fractio
 #: Most bright bands of one window the sharp-disc path looks at: an LED 2000 px across
 #: with a 2.2-line period has ~900; more is texture (a field of dots, a lit grille).
 MAX_BANDS = 2048
-#: Work units of measuring one group of bands (:func:`measure`), in the units of
+#: Work units of measuring one group of bands (:func:`_disc`), in the units of
 #: :class:`vlp_sim.vlp.detection.WorkBudget` (one unit: about one window's sharp-disc pass).
 DISC_COST = 0.1
 #: Work units of one ellipse tried for a union of bands (a tilted disc).
@@ -79,106 +80,7 @@ def _chords(shape, rows: np.ndarray):
     return np.minimum(x1, x2), np.maximum(x1, x2)
 
 
-# ------------------------------------------------------------------ band edges
-
-
-class _Bands:
-    """The bright bands of one window (components above half its bright level).
-
-    Per band ``k``: top, bottom, left and right (window px; the rows of the (4, n)
-    array ``extent``) and ``mom[k]`` (Kasa moments of its valid edge points); ``n``
-    bands kept of ``n_all`` found; ``edge_valid``, False where the window's left / right
-    side is the image border. Per edge point (two per line, left then right): the rows of the (4, 2 L)
-    array ``ends``, x and y (px), rim slope (fraction of the line level per px) and
-    line level above background; and ``ok``, ``band``.
-    """
-
-    __slots__ = ("edge_valid", "ok", "band", "n", "n_all", "ends", "mom", "extent")
-
-
-def _bands(roi, S, bg, level, free, use_free, edge_valid, origin, d_max=math.inf, min_px=6):
-    """One peel: the pixels above ``level`` (where ``free``, when ``use_free``), their
-    8-connected components, and the sub-pixel chord ends of every component's lines
-    (:func:`vlp_sim.vlp.window_kernels.peel`, in one pass).
-
-    Parameters
-    ----------
-    roi : (h, w) float32 or uint8
-        The window (rolling frame).
-    S : (h + 1, w + 1) int32 or float64, or (h, w) uint8
-        ``cv2.integral`` of ``roi`` (line sums are differences of it), or the 8-bit
-        window itself (lines summed directly: :func:`vlp_sim.vlp.disc_kernels.line_sum`).
-    bg : float
-        Background level of the window.
-    level : float
-        Band threshold (image units).
-    free : (h, w) uint8
-        1 where no band or found disc explains the pixel yet; the set pixels are
-        cleared in it once they are measured.
-    use_free : bool
-        Whether only ``free`` pixels count (every peel after the first); if not,
-        ``free`` is written whole (1 where no pixel is set).
-    edge_valid : (bool, bool)
-        False where the window's left / right side is the image border (a crossing
-        found there is the border, not the LED's rim).
-    origin : (float, float)
-        Point (x, y) the moments are taken about (keeps them well conditioned).
-    d_max : float
-        Largest disc diameter (px).
-    min_px : int
-        Fewer set pixels than this: status 1.
-
-    Returns
-    -------
-    (status, n_px, _Bands or None)
-        ``status`` as :func:`vlp_sim.vlp.window_kernels.peel`'s; ``n_px`` the set pixels. The bands are None unless status
-        is 3 and a band is left after specks (fewer than 3 pixels or 2 columns) and
-        bands that cannot be part of a disc (filling under 40 % of their box, or larger
-        than ``d_max``: texture and lit surfaces, left to the envelope path) are
-        dropped. Each line's ends are where it first falls under its own half level,
-        walking up to :data:`_WALK` pixels out from the run (short or blurred lines sit
-        below the band threshold); see :func:`vlp_sim.vlp.disc_kernels.bands`.
-    """
-    status, n_px, n_all, extent, ends, ok, band, mom = window_kernels.peel(
-        roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S, float(bg), bool(edge_valid[0]),
-        bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK)
-    if status != 3 or extent.shape[1] == 0:
-        return status, n_px, None
-    B = _Bands()
-    B.n, B.n_all = extent.shape[1], n_all
-    B.ends, B.extent = ends, extent
-    B.ok, B.band, B.mom = ok, band, mom
-    B.edge_valid = edge_valid
-    return status, n_px, B
-
-
-# ------------------------------------------------------------------ one window
-
-
-def _group_bands(B, max_groups: int = 32, budget=None):
-    """Join the bright bands of each LED (module docstring, step 3; the rules are
-    :func:`vlp_sim.vlp.disc_kernels.group_bands`'s).
-
-    Returns
-    -------
-    list of band-index lists
-        Empty when the bands form more than ``max_groups`` groups: a textured, lit
-        surface, not LEDs (the envelope path still looks at the window). Each ellipse
-        tried for a union asks ``budget`` for :data:`ELLIPSE_COST`; refused, the union
-        is not made.
-    """
-    left = budget.left if budget is not None else math.inf
-    group, n_groups, order, too_many, left, refused = kernels.group_bands(
-        B.extent, B.mom, B.ends, B.ok, B.band, max_groups, left, ELLIPSE_COST, float(MAX_DARK_GAP))
-    if budget is not None:
-        budget.left = left
-        budget.refused += refused
-    if too_many:
-        return []
-    groups = [[] for _ in range(n_groups)]
-    for i in order.tolist():
-        groups[group[i]].append(i)
-    return groups
+# ------------------------------------------------------------------ one peel
 
 
 def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, budget, min_px):
@@ -190,28 +92,22 @@ def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, b
         float(MAX_DARK_GAP), _BLURRED, float(d_min))
 
 
-def measure(B, idx, roi, S, bg, origin, box, img_shape, d_min, d_max):
-    """Disc fit and stripe features of one group of bands; None when it is no LED."""
-    H, W = roi.shape
-    # The circle fit and, unless an ellipse is to be tried, the stripes, in one call
-    # (window_kernels.fit_group): a group's ends (their rim width: px, ~1.5 for a sharp
-    # antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit
-    # wall ramps over much of its radius), Kasa then Gauss-Newton. One thin band does
-    # not fix the curvature: its widest chord is taken as the diameter through its
-    # middle (``fitted`` False), and the confidence says so. Under optical blur along
-    # the rolling axis each line mixes with its neighbours, so lines on a stripe's ramp
-    # see the chords of the brighter lines next to them: only the lines near full level
-    # are fitted when there are enough of them.
-    res = window_kernels.fit_group(B.ends, B.ok, B.band, B.mom, B.extent, np.asarray(idx, np.int64),
-                                  float(origin[0]), float(origin[1]), _BLURRED, bool(B.edge_valid[0]),
-                                  bool(B.edge_valid[1]), S, W, H, float(d_min), float(d_max), float(bg))
-    return _disc(res[0], res[1], res[2], res[3:17], list(res[17:]), roi.shape, S, bg, box, img_shape, d_min, d_max)
-
-
 def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
-    """The detection record of a group fitted by :func:`vlp_sim.vlp.window_kernels.fit_group`
-    (``status``, chord ends ``x``, ``y``, scalars ``sc``: edge_w ... gain, and the stripe
-    profile and its scalars ``prof``); None when it is no LED."""
+    """The detection record of a group of bands fitted by
+    :func:`vlp_sim.vlp.window_kernels.fit_group` (``status``, chord ends ``x``, ``y``,
+    scalars ``sc``: edge_w ... gain, and the stripe profile and its scalars ``prof``);
+    None when it is no LED.
+
+    The kernel fitted the circle and, unless an ellipse is to be tried (status 3),
+    measured the stripes: a group's chord ends (their rim width: px, ~1.5 for a sharp
+    antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit wall
+    ramps over much of its radius), Kasa then Gauss-Newton. One thin band does not fix
+    the curvature: its widest chord is taken as the diameter through its middle
+    (``fitted`` False), and the confidence says so. Under optical blur along the rolling
+    axis each line mixes with its neighbours, so lines on a stripe's ramp see the chords
+    of the brighter lines next to them: only the lines near full level are fitted when
+    there are enough of them.
+    """
     if status in (0, 1, 4, 5):
         return None
     H, W = shape_w
@@ -314,7 +210,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     group of bands is measured; when it refuses, the window's analysis stops there.
     ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
     found (and their blurred rims), when every band became part of a disc, else None
-    (then the caller has to look for itself). Returns the discs (``measure`` dicts).
+    (then the caller has to look for itself). Returns the discs (detection record dicts).
     """
     r0, c0 = box
     H, W = roi.shape

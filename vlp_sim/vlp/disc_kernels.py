@@ -215,7 +215,7 @@ def solve3(a11, a12, a13, a22, a23, a33, b1, b2, b3):
 
 @njit(**JIT)
 def refine_circle(x, y, cx, cy, r, iters):
-    """Geometric Gauss-Newton steps from a Kasa circle (:func:`vlp_sim.vlp.disc.measure`).
+    """Geometric Gauss-Newton steps from a Kasa circle (:func:`vlp_sim.vlp.window_kernels.fit_group`).
 
     Returns
     -------

@@ -209,7 +209,7 @@ def peel(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, edge_r
 def fit_group(ends, ok, band, mom, extent, idx, ox, oy, blurred, edge_left, edge_right, S, W, H, d_min, d_max, bg):
     """The circle of one group of bands and, when no ellipse is to be tried, its stripes.
 
-    What :func:`vlp_sim.vlp.disc.measure` did with :func:`vlp_sim.vlp.disc_kernels.group_points`,
+    What :func:`vlp_sim.vlp.disc.analyse_window` did per group with :func:`vlp_sim.vlp.disc_kernels.group_points`,
     ``kasa``, ``refine_circle`` and :func:`vlp_sim.vlp.profile_kernels.circle_stripes`
     and the Python between them, in one call (the same arithmetic, in the same order).
 
