@@ -449,66 +449,58 @@ def _sort_rows(B, n):
                 break
         B[j + 1, 0], B[j + 1, 1], B[j + 1, 2], B[j + 1, 3] = a0, a1, a2, a3
 
+
+@njit(**JIT, inline="always")
+def _joins(rule, b0, b1, b2, b3, m0, m1, m2, m3, max_gap):
+    """Whether box b joins merged box m: rule 0 is :func:`merge_bands`', 1 :func:`merge_boxes`'."""
+    if rule == 0:
+        band = b1 - b0 <= max_gap and m1 - m0 <= max_gap
+        return (min(b3, m3) - max(b2, m2) >= 0.5 * min(b3 - b2, m3 - m2)
+                and max(b0 - m1, m0 - b1) <= (max_gap if band else 8))
+    return b2 < m3 and m2 < b3 and max(b0 - m1, m0 - b1) <= max_gap
+
+
+@njit(**JIT)
+def _greedy_union(boxes, max_gap, rule):
+    """Pass by pass over the boxes sorted, each joined to the first merged box it
+    qualifies with (:func:`_joins`), until a pass joins none."""
+    B = boxes.copy()
+    n = B.shape[0]
+    out = np.empty_like(B)
+    merged = True
+    while merged and n > 1:
+        merged = False
+        _sort_rows(B, n)
+        k = 0
+        for i in range(n):
+            b0, b1, b2, b3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
+            joined = False
+            for q in range(k):
+                m0, m1, m2, m3 = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
+                if _joins(rule, b0, b1, b2, b3, m0, m1, m2, m3, max_gap):
+                    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
+                    merged = True
+                    joined = True
+                    break
+            if not joined:
+                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = b0, b1, b2, b3
+                k += 1
+        B[:k] = out[:k]
+        n = k
+    return B[:n].copy()
+
+
 @njit(**JIT)
 def merge_bands(boxes, max_gap):
     """:func:`vlp_sim.vlp.combine._merge_bands`' greedy union of (n, 4) int64 boxes
-    (r0, r1, c0, c1), pass by pass over the boxes sorted, as the Python did it."""
-    B = boxes.copy()
-    n = B.shape[0]
-    out = np.empty_like(B)
-    merged = True
-    while merged and n > 1:
-        merged = False
-        _sort_rows(B, n)
-        k = 0
-        for i in range(n):
-            b0, b1, b2, b3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
-            b_band = b1 - b0 <= max_gap
-            joined = False
-            for q in range(k):
-                m0, m1, m2, m3 = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
-                ov = min(b3, m3) - max(b2, m2)
-                gap = max(b0 - m1, m0 - b1)
-                wmin = min(b3 - b2, m3 - m2)
-                if ov >= 0.5 * wmin and gap <= (max_gap if b_band and m1 - m0 <= max_gap else 8):
-                    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
-                    merged = True
-                    joined = True
-                    break
-            if not joined:
-                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = b0, b1, b2, b3
-                k += 1
-        B[:k] = out[:k]
-        n = k
-    return B[:n].copy()
+    (r0, r1, c0, c1): overlapping across the lines by half the narrower one and within
+    ``max_gap`` lines when both are band-like, else 8, pass by pass as the Python did it."""
+    return _greedy_union(boxes, max_gap, 0)
+
 
 @njit(**JIT)
 def merge_boxes(boxes, max_gap):
-    """:func:`vlp_sim.vlp.disc.merge_boxes`' greedy union of (n, 4) int64 boxes, pass by
-    pass over the boxes sorted, as the Python did it."""
-    B = boxes.copy()
-    n = B.shape[0]
-    out = np.empty_like(B)
-    merged = True
-    while merged and n > 1:
-        merged = False
-        _sort_rows(B, n)
-        k = 0
-        for i in range(n):
-            b0, b1, b2, b3 = B[i, 0], B[i, 1], B[i, 2], B[i, 3]
-            joined = False
-            for q in range(k):
-                m0, m1, m2, m3 = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
-                if b2 < m3 and m2 < b3 and max(b0 - m1, m0 - b1) <= max_gap:
-                    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = min(m0, b0), max(m1, b1), min(m2, b2), max(m3, b3)
-                    merged = True
-                    joined = True
-                    break
-            if not joined:
-                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = b0, b1, b2, b3
-                k += 1
-        B[:k] = out[:k]
-        n = k
-    return B[:n].copy()
-
-
+    """:func:`vlp_sim.vlp.disc.merge_boxes`' greedy union of (n, 4) int64 boxes:
+    overlapping across the lines and within ``max_gap`` lines, pass by pass as the Python
+    did it."""
+    return _greedy_union(boxes, max_gap, 1)
