@@ -338,9 +338,9 @@ def _reduced_threshold(R, peak):
 def compile_kernels() -> None:
     """Compile (or load from Numba's cache) every kernel the detector calls.
 
-    :mod:`vlp_sim.vlp.disc_kernels` and :mod:`vlp_sim.vlp.profile_kernels` compile on
-    first use, once per install and argument type (tens of seconds on a 2-core
-    machine); ``bootstrap.sh`` calls this so that no later command pays it. It runs
+    :mod:`vlp_sim.vlp.disc_kernels`, :mod:`vlp_sim.vlp.profile_kernels`,
+    :mod:`vlp_sim.vlp.frame_kernels` and :mod:`vlp_sim.vlp.window_kernels` compile on
+    first use, once per install and argument type (~75 s on a 2-core machine); ``bootstrap.sh`` calls this so that no later command pays it. It runs
     :func:`detect_leds` on small synthetic frames (a striped disc and a striped
     ellipse; 8-bit, 16-bit and float; both readout directions) and
     :func:`vlp_sim.vlp.stripes.measure_stripes` on a striped profile. (Numba's
