@@ -152,3 +152,16 @@ def test_property_random_objects_in_any_argument(scene, tmp_path, fn, slot, obj)
         getattr(v, fn)(*args)
     except ALLOWED as exc:
         assert "\n" not in str(exc)
+
+
+@pytest.mark.parametrize("fn", ["read_image", "load_codebook"])
+def test_line_breaks_in_a_file_name_stay_out_of_the_one_line_error(fn, tmp_path):
+    # Hypothesis found it: a missing file named "\n" gave the two-line "\n: file not found".
+    with pytest.raises(VlpSimError) as info:
+        getattr(v, fn)(str(tmp_path / "a\nb\r.png"))
+    assert "\n" not in str(info.value) and "\r" not in str(info.value) and "a\\nb\\r.png" in str(info.value)
+
+
+def test_validation_report_lines_stay_one_line_with_line_breaks_in_names(tmp_path):
+    lines = v.validate_dataset(str(tmp_path / "x\ny"))
+    assert lines == [f"{tmp_path}/x\\ny: not a folder"]

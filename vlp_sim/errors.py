@@ -11,7 +11,22 @@ from pathlib import Path
 
 
 class VlpSimError(Exception):
-    """Base class of every error vlp_sim reports to a user (one line, no traceback)."""
+    """Base class of every error vlp_sim reports to a user (one line, no traceback).
+
+    Line breaks in the message (a file name or value the user gave may hold them) are
+    shown escaped, ``\\n`` and ``\\r``, so that the message stays one line.
+    """
+
+    def __init__(self, *args):
+        if len(args) == 1 and isinstance(args[0], str):
+            args = (one_line(args[0]),)
+        super().__init__(*args)
+
+
+def one_line(text: str) -> str:
+    """``text`` with its line breaks escaped (``\\n``, ``\\r``): a message or report line
+    naming what a user gave stays one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n") if ("\n" in text or "\r" in text) else text
 
 
 class ConfigError(VlpSimError):
@@ -35,4 +50,4 @@ class ConfigError(VlpSimError):
         super().__init__(where + message)
 
 
-__all__ = ["VlpSimError", "ConfigError"]
+__all__ = ["VlpSimError", "ConfigError", "one_line"]

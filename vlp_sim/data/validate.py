@@ -24,7 +24,7 @@ import os
 import re
 from pathlib import Path
 
-from ..errors import VlpSimError
+from ..errors import VlpSimError, one_line
 from ..io import MAX_JSON_BYTES, json_bytes, read_bytes_limited, read_json, sha256_file
 from .config import MAX_SHARDS
 from .shards import file_problem, manifest_entry_ok, manifest_problems, seal_card, shard_manifest_path
@@ -56,7 +56,12 @@ def validate_dataset(path: str | Path) -> list[str]:
     """
     if not isinstance(path, (str, Path)):
         raise TypeError(f"validate_dataset: path must be a str or Path, got {type(path).__name__}")
-    out = Path(path)
+    # (File names may hold line breaks: each problem is still one line.)
+    return [one_line(p) for p in _problems(Path(path))]
+
+
+def _problems(out: Path) -> list[str]:
+    """:func:`validate_dataset`'s problems, as found."""
     if not out.is_dir():
         return [f"{out}: not a folder"]
     problems: list[str] = []
