@@ -11,8 +11,9 @@ reduced copy and votes on the readout direction.
   rounded 2x2 means (OpenCV's ``cv2.resize`` at exactly half size, where one direct 4x
   or 8x area resize costs 1.2-5 threshold passes; for 8-bit grey frames two or three
   levels at once on 64-bit words, :func:`vlp_sim.vlp.frame_kernels.halve_u8`, the same
-  bits in about one read of the frame), and converts only the reduced copy to grey. Averaging, not sampling: stripes of any
-  period average to their duty times the LED's level instead of aliasing away.
+  bits in about one read of the frame), and converts only the reduced copy to grey.
+  Averaging, not sampling: stripes of any period average to their duty times the
+  LED's level instead of aliasing away.
 - :func:`find_blobs` lists the connected regions of the reduced copy above a
   threshold (outer contours, as ``cv2.findContours`` lists them:
   :func:`vlp_sim.vlp.frame_kernels.external_blobs`), as boxes in full-resolution

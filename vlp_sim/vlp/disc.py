@@ -23,7 +23,7 @@ import numpy as np
 from . import disc_kernels as kernels
 from . import frame_kernels, profile_kernels, window_kernels
 
-__all__ = ["analyse_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "DISC_COST", "ELLIPSE_COST"]
+__all__ = ["analyse_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "MAX_GROUPS", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
@@ -32,6 +32,9 @@ _PEEL_FRACTION = 0.2  # a second, dimmer LED in a window must reach this fractio
 #: Most bright bands of one window the sharp-disc path looks at: an LED 2000 px across
 #: with a 2.2-line period has ~900; more is texture (a field of dots, a lit grille).
 MAX_BANDS = 2048
+#: More groups of bands than this in one peel: a textured, lit surface, not LEDs (the
+#: envelope path still looks at the window).
+MAX_GROUPS = 32
 #: Work units of measuring one group of bands (:func:`_disc`), in the units of
 #: :class:`vlp_sim.vlp.detection.WorkBudget` (one unit: about one window's sharp-disc pass).
 DISC_COST = 0.1
@@ -88,7 +91,7 @@ def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, b
     return window_kernels.peel_fit(
         roi, frame_kernels.native_threshold(roi, np.float32(level)), free, bool(use_free), int(min_px), MAX_BANDS, S,
         float(bg), bool(edge_valid[0]), bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK,
-        32, budget.left if budget is not None else math.inf, ELLIPSE_COST, DISC_COST if budget is not None else 0.0,
+        MAX_GROUPS, budget.left if budget is not None else math.inf, ELLIPSE_COST, DISC_COST if budget is not None else 0.0,
         float(MAX_DARK_GAP), _BLURRED, float(d_min))
 
 

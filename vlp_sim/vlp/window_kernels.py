@@ -360,16 +360,16 @@ def peel_fit(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, ed
         else:
             n_grouped = order.size
     # Each group's bands, in the order they were placed.
+    # (No groups: too many, or no bands; then nothing below runs.)
     gsize = np.zeros(n_groups + 1, np.int64)
-    for i in order:
-        if n_groups > 0:
+    members = np.empty(order.size if n_groups > 0 else 0, np.int64)
+    if n_groups > 0:
+        for i in order:
             gsize[group[i] + 1] += 1
-    for g in range(n_groups):
-        gsize[g + 1] += gsize[g]
-    members = np.empty(max(gsize[n_groups], 0), np.int64)
-    fill = gsize[:n_groups].copy()
-    for i in order:
-        if n_groups > 0:
+        for g in range(n_groups):
+            gsize[g + 1] += gsize[g]
+        fill = gsize[:n_groups].copy()
+        for i in order:
             members[fill[group[i]]] = i
             fill[group[i]] += 1
     gstat = np.zeros(n_groups, np.int64)
