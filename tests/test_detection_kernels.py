@@ -288,3 +288,197 @@ def test_box_merging_kernels_are_the_python_loops():
         arr = np.array(boxes, np.int64).reshape(-1, 4)
         assert [tuple(b) for b in frame_kernels.merge_bands(arr, gap).tolist()] == _merge_bands_reference(boxes, gap)
         assert [tuple(b) for b in frame_kernels.merge_boxes(arr, gap).tolist()] == _merge_boxes_reference(boxes, gap)
+
+
+def _search_frames():
+    """8-bit grey frames for the search kernel: sizes reduced by 1, 2, 4 and 8, stripes
+    either way, noise clipped at black, texture past the blob cap, many boxes, a large
+    lit region, nothing at all."""
+    rng = np.random.default_rng(7)
+    out = {}
+
+    def discs(h, w, spec, noise=3.0, bg=12.0, columns=False):
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        img = np.full((h, w), bg, np.float32)
+        for cx, cy, r, period, level in spec:
+            lines = xx if columns else yy
+            on = ((lines // (period / 2)) % 2) == 0
+            img += level * (((xx - cx) ** 2 + (yy - cy) ** 2 < r * r) & on)
+        img += rng.normal(0.0, noise, img.shape)
+        return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+    out["rig-size rows"] = discs(1536, 2048, [(850, 700, 28, 25, 200), (1200, 420, 25, 17, 180)])
+    out["rig-size columns"] = discs(1536, 2048, [(850, 700, 28, 25, 200), (1200, 420, 25, 17, 120)], columns=True)
+    out["s4 two near"] = discs(768, 1024, [(500, 300, 30, 12, 200), (500, 380, 30, 12, 90)])
+    out["s2"] = discs(600, 800, [(300, 300, 40, 9, 220)], noise=8.0)
+    out["s1"] = discs(240, 320, [(90, 120, 40, 12, 200), (230, 110, 30, 8, 150)])
+    dark = rng.normal(0.0, 6.0, (768, 1024))
+    dark[300:360, 400:460] += 150.0 * ((np.arange(300, 360) // 5) % 2 == 0)[:, None]
+    out["clipped noise"] = np.clip(np.round(dark), 0, 255).astype(np.uint8)
+    out["texture"] = (rng.random((768, 1024)) < 0.02).astype(np.uint8) * 200
+    dots = np.zeros((768, 1024), np.uint8)
+    for k in range(70):   # more boxes than the greedy merge takes, each one blob
+        y, x = 40 + 90 * (k // 10), 40 + 95 * (k % 10)
+        dots[y:y + 30, x:x + 30] = 100 + k
+    out["many boxes"] = dots
+    lit = np.full((1536, 2048), 10, np.uint8)
+    lit[100:1400, 200:1800] = 90
+    lit[600:660, 900:960] = 230
+    out["large lit region"] = lit
+    dots = np.zeros((768, 1024), np.uint8)
+    for k in range(40):   # boxes the greedy merge joins, some pairs along the lines
+        y, x = 40 + 170 * (k // 8) + 40 * (k % 2), 40 + 120 * (k % 8)
+        dots[y:y + 24, x:x + 24] = 60 + 4 * k
+    out["40 dots"] = dots
+    # A dim lamp under strong noise: the vote falls back on line and column sums.
+    out["dim noisy"] = discs(768, 1024, [(500, 380, 60, 14, 45)], noise=14.0, bg=30.0)
+    out["black"] = np.zeros((768, 1024), np.uint8)
+    out["flat"] = np.full((512, 512), 77, np.uint8)
+    return out
+
+
+@pytest.mark.parametrize("name", list(_search_frames()))
+def test_search_kernel_is_the_python_search(name):
+    from vlp_sim.vlp import detection
+    img = _search_frames()[name]
+    seen = set()
+    for axis in ("auto", "rows", "columns"):
+        for d_min in (10.0, 24.0):
+            frame = Frame(img)
+            got = detection._search(frame, axis, d_min, 200, None)
+            ref = detection._search(frame, axis, d_min, 200, None, compiled=False)
+            assert got == ref, (name, axis, d_min)
+            assert all(isinstance(v, float) for v in got[:4])
+            seen.add(got[5] > 0)
+    if name not in ("black", "flat", "texture"):
+        assert True in seen, f"{name}: the search found nothing, so the frame tests nothing"
+
+
+def _surely_blanked(shape, circle):
+    """The pixels rest_bound counts as blanked by ``circle`` (x, y, r in 1/16 px), NumPy."""
+    cx, cy, r16 = circle
+    rr = (r16 * 4096 + 32768) >> 16
+    step = 90.0 if rr < 3 else (30.0 if rr < 10 else (18.0 if rr < 15 else 5.0))
+    ri = r16 / 16.0 * math.cos(math.pi * step / 360.0) - 2.0
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    return ((xx - cx / 16.0) ** 2 + (yy - cy / 16.0) ** 2 <= ri * ri) if ri > 0 else np.zeros(shape, bool)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rest_bound_is_a_bound_on_the_blanked_maximum(seed):
+    # cv2.circle (shift 4) blanks every pixel the bound leaves out, on circles of 0.3 to
+    # 400 px, inside the window, cut by its border and outside it; the bound is never
+    # below cv2.minMaxLoc over what is left (uint8 and float32 windows, 1-4 circles).
+    rng = np.random.default_rng(seed)
+    for trial in range(300):
+        h, w = int(rng.integers(3, 160)), int(rng.integers(3, 160))
+        circles = []
+        for _ in range(int(rng.integers(1, 5))):
+            r = float(np.exp(rng.uniform(math.log(0.3), math.log(400))))
+            cx, cy = rng.uniform(-r, w + r), rng.uniform(-r, h + r)
+            circles.append((int(round(cx * 16)), int(round(cy * 16)), int(round(r * 16))))
+        free = (rng.random((h, w)) > 0.1).astype(np.uint8)
+        blanked = free.copy()
+        for cx, cy, r16 in circles:
+            cv2.circle(blanked, (cx, cy), r16, 0, thickness=-1, shift=4)
+            one = np.ones((h, w), np.uint8)
+            cv2.circle(one, (cx, cy), r16, 0, thickness=-1, shift=4)
+            assert not (_surely_blanked((h, w), (cx, cy, r16)) & (one == 1)).any(), (h, w, cx, cy, r16)
+        for roi in (rng.integers(0, 256, (h, w), dtype=np.uint8), rng.random((h, w)).astype(np.float32)):
+            exact = float(cv2.minMaxLoc(roi, blanked)[1])
+            bound = window_kernels.rest_bound(roi, free, np.array(circles, np.int64))
+            assert bound >= exact
+    # Nothing near the discs brighter than elsewhere: the bound is the maximum itself.
+    roi = np.full((60, 80), 7, np.uint8)
+    roi[24:37, 34:47] = 250
+    roi[5, 70] = 30
+    free = np.ones(roi.shape, np.uint8)
+    circle = (40 * 16, 30 * 16, 16 * 16)
+    assert window_kernels.rest_bound(roi, free, np.array([circle], np.int64)) == 30.0
+    cv2.circle(free, circle[:2], circle[2], 0, thickness=-1, shift=4)
+    assert float(cv2.minMaxLoc(roi, free)[1]) == 30.0
+
+
+@pytest.mark.parametrize("roll_rows", [True, False])
+def test_grey_window_is_the_python_window_start(roll_rows):
+    # grey_window's copy, levels, noise floor and first peel against the steps it
+    # replaced: the crop (transposed with cv2 for column readout), window_levels and
+    # peel_fit at half the peak above the background.
+    from vlp_sim.vlp import disc
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:300, 0:400]
+    img = (8 + 200 * ((((xx - 180) ** 2 + (yy - 140) ** 2) < 50 ** 2) & ((yy // 6) % 2 == 0))).astype(np.float64)
+    img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    shape_rf = img.shape if roll_rows else img.shape[::-1]
+    boxes = [(60, 230, 100, 260), (0, 120, 0, 90), (100, shape_rf[0], 150, shape_rf[1]), (10, 14, 10, 30)]
+    for box in boxes:
+        for thr, floor in ((20.0, 10.2), (20.0, 400.0), (300.0, 10.2)):
+            r0, r1, c0, c1 = box
+            native = img[r0:r1, c0:c1] if roll_rows else cv2.transpose(np.ascontiguousarray(img[c0:c1, r0:r1]))
+            inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
+            peak, bg, p50, p75 = window_kernels.window_levels(native, thr, *inside)
+            code, roi, free, g_peak, g_bg, g_nf, res = disc.grey_window(img, roll_rows, box, shape_rf, thr, floor,
+                                                                         10.0, 2500.0, None)
+            assert np.array_equal(roi, native)
+            assert g_peak == peak
+            if not peak > thr:
+                assert code == 0
+                continue
+            nf = 5.0 * (p75 - p50) / 0.674
+            assert (g_bg, g_nf) == (bg, nf)
+            if peak - bg <= max(floor, nf):
+                assert code == 1
+                continue
+            assert code == 2
+            ref_free = np.empty(roi.shape, np.uint8)
+            ref = disc._peel(np.ascontiguousarray(native), np.ascontiguousarray(native), bg, bg + 0.5 * (peak - bg),
+                             ref_free, False, (c0 > 0, c1 < shape_rf[1]), (0.5 * roi.shape[1], 0.5 * roi.shape[0]),
+                             10.0, 2500.0, None, 6)
+            assert np.array_equal(free, ref_free)
+            for g, r in zip(res, ref):
+                assert np.array_equal(np.asarray(g), np.asarray(r), equal_nan=True)
+
+
+def _streak_test_reference(img, roll_rows, m):
+    """The first test of combine._continued, as written there."""
+    P = m["period"]
+    if not (m["beacon"] and P > 0 and math.isfinite(m.get("phase_line", math.nan))):
+        return False
+    Hr, Wr = img.shape if roll_rows else img.shape[::-1]
+    c, r, ec, er = m["c"], m["r_"], m["ext_c"], m["ext_r"]
+    ca, cb = max(int(math.ceil(c - ec)), 0), min(int(math.floor(c + ec)) + 1, Wr)
+    if cb - ca < 2:
+        return False
+    L = int(math.ceil(1.25 * P)) + 2
+    level = max(m["level"], 1e-12)
+    for side in (-1, 1):
+        edge = r + side * (er + 1.0)
+        lo, hi = (math.floor(edge) - L, math.floor(edge)) if side < 0 else (math.ceil(edge), math.ceil(edge) + L)
+        lo, hi = max(lo, 0), min(hi, Hr)
+        if hi - lo < 2:
+            continue
+        raw = img[lo:hi, ca:cb] if roll_rows else img[ca:cb, lo:hi]
+        if not float(cv2.minMaxLoc(raw)[1]) - m["bg"] < 0.5 * level:
+            return True
+    return False
+
+
+def test_streak_sides_is_the_first_test_of_continued():
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 40, (200, 300), dtype=np.uint8)
+    img[:, 140:160] = 200   # a streak along the columns
+    for dtype in (np.uint8, np.uint16, np.float32):
+        frame = img.astype(dtype)
+        for roll_rows in (True, False):
+            dets = []
+            for _ in range(200):
+                dets.append({"c": rng.uniform(-10, 310), "r_": rng.uniform(-10, 310), "ext_c": rng.uniform(0, 40),
+                             "ext_r": rng.uniform(0, 40), "period": float(rng.choice([0.0, rng.uniform(2, 60)])),
+                             "phase_line": float(rng.choice([math.nan, rng.uniform(0, 50)])),
+                             "beacon": bool(rng.random() < 0.8), "level": rng.uniform(0, 400), "bg": rng.uniform(0, 30)})
+            det = np.array([[m["c"], m["r_"], m["ext_c"], m["ext_r"], m["period"], m["phase_line"],
+                             1.0 if m["beacon"] else 0.0, m["level"], m["bg"]] for m in dets])
+            got = frame_kernels.streak_sides(frame, roll_rows, det, 0.5)
+            want = [_streak_test_reference(frame, roll_rows, m) for m in dets]
+            assert got.tolist() == want
+            assert 4 < sum(want) < 196   # both answers are tested

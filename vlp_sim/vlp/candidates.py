@@ -54,6 +54,8 @@ AXIS_DECISIVE = 2.0
 #: Most candidate regions kept from the reduced frame (docs/design.md section 15):
 #: the development photos have 4-35, a frame of hundreds is texture or a hostile input.
 MAX_BLOBS = 128
+#: The brightest blobs that vote on the readout direction (:func:`vote_axis`).
+VOTE_BLOBS = 8
 
 
 class Frame:
@@ -242,7 +244,7 @@ def _padded(rects, peaks, s, H, W, max_blobs):
     return out
 
 
-def vote_axis(frame: Frame, blobs: list, bg: float, k: int = 8) -> str:
+def vote_axis(frame: Frame, blobs: list, bg: float, k: int = VOTE_BLOBS) -> str:
     """Readout direction from the stripes of the ``k`` brightest blobs (module docstring).
 
     Blobs dimmer than a quarter of the brightest (above the background) do not vote.

@@ -43,6 +43,7 @@ import numpy as np
 from . import envelope, frame_kernels, window_kernels
 from .candidates import split_large
 from .disc import analyse_window, merge_boxes
+from .disc import grey_window as disc_grey_window
 from .stripes import measure_stripes
 
 __all__ = ["windows", "window", "keep", "mean_bgr", "drop_streak_fragments", "window_cost",
@@ -56,6 +57,8 @@ ENVELOPE_MIN_CONF = 0.3  # least confidence of a reported luminaire found by its
 DISC_LUMINAIRE_AGREE = 0.1
 BIG_WINDOW = 384         # px: candidate regions larger than this either way ...
 BIG_AREA = 1_000_000     # ... and than this (px^2) are reduced to their compact cores
+#: Most boxes :func:`windows` joins by greedy passes (more: the pairs at once, with NumPy).
+GREEDY_BOXES = 48
 _PEEL_FRACTION = 0.2     # light left outside the discs, as a fraction of their level, that needs a look
 #: Light beyond a detection's outline along the rolling axis, on its own columns and
 #: in its own bright stripes, from this fraction of its level (and brighter than its
@@ -87,7 +90,7 @@ def _merge_bands(boxes, max_gap):
     (a dark stripe) when both are band-like (no longer than ``max_gap`` lines, one
     bright stripe at most), else at most 8 lines apart. Long lit structures then do
     not chain windows across the frame."""
-    if len(boxes) > 48:
+    if len(boxes) > GREEDY_BOXES:
         return _merge_bands_many(boxes, max_gap)
     # Pass by pass over the boxes sorted, each joined to the first merged one it
     # qualifies with (frame_kernels.merge_bands).
@@ -168,6 +171,17 @@ def _unexplained(roi, bg, discs, r0, c0):
         centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
         cv2.circle(rest, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
     return float(cv2.minMaxLoc(roi, rest)[1]) - bg if rest.any() else 0.0
+
+
+def _explained(roi, bg, discs, r0, c0, info, limit):
+    """Whether the light of ``roi`` outside the ``discs`` stays under ``limit`` above ``bg``
+    (from analyse_window's ``info``: the brightest pixel left, or a bound on it)."""
+    rest = info["rest_peak"]
+    if rest is None:
+        return _unexplained(roi, bg, discs, r0, c0) < limit
+    if not rest - bg < limit and "rest_exact" in info:
+        rest = info["rest_exact"]()   # the bound does not settle it: the pixel itself
+    return rest - bg < limit
 
 
 def _contiguous_profile(lev, nv, rows):
@@ -338,6 +352,18 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
     """
 
     r0, r1, c0, c1 = box
+    if (not frame.colour and frame.img.dtype == np.uint8 and 0 <= r0 < r1 <= shape_rf[0]
+            and 0 <= c0 < c1 <= shape_rf[1] and (r1 - r0) * (c1 - c0) * 255 < 2 ** 31):
+        # An 8-bit grey frame: the window's pixels, its levels and its first peel in one
+        # call (the values of the steps below and of analyse_window's first peel).
+        if r1 - r0 < 2 or c1 - c0 < 3:
+            return []
+        code, roi, free, peak, bg, noise_floor, res = disc_grey_window(frame.img, roll_rows, box, shape_rf, thr,
+                                                                       floor, d_min, d_max, budget)
+        if code == 0:
+            return []
+        return _window_discs(frame, box, roll_rows, shape_rf, sigma, floor, d_min, d_max, p_max, budget, roi, roi,
+                             peak, bg, noise_floor, (free, res) if code == 2 else None)
     native = frame.crop_grey(r0, r1, c0, c1, native=True) if roll_rows else frame.crop_grey(c0, c1, r0, r1, native=True)
     if not roll_rows:
         # One contiguous transposed copy (OpenCV's is the fastest), shared by the float
@@ -380,13 +406,23 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         p50, p75 = float(part[k50]), float(part[k75])
         S = cv2.integral(roi, sdepth=cv2.CV_64F)
     noise_floor = 5.0 * (p75 - p50) / 0.674
+    return _window_discs(frame, box, roll_rows, shape_rf, sigma, floor, d_min, d_max, p_max, budget, roi, S, peak, bg,
+                         noise_floor, None)
+
+
+def _window_discs(frame, box, roll_rows, shape_rf, sigma, floor, d_min, d_max, p_max, budget, roi, S, peak, bg,
+                  noise_floor, pre):
+    """:func:`window` from the window's pixels ``roi`` (and ``S``: its integral, or
+    itself when 8-bit), peak, background and noise floor on: the sharp-disc path (``pre``:
+    its first peel, made), then the envelope path when the discs do not explain the light."""
+    r0, r1, c0, c1 = box
     info = {}
-    discs = analyse_window(roi, (r0, c0), shape_rf, max(floor, noise_floor), d_min, d_max, bg, S, peak, budget, info)
+    discs = analyse_window(roi, (r0, c0), shape_rf, max(floor, noise_floor), d_min, d_max, bg, S, peak, budget, info,
+                           pre)
     for m in discs:
         disc_stripes(m, p_max, budget)
-    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and (
-            info["rest_peak"] - bg if info["rest_peak"] is not None else _unexplained(roi, bg, discs, r0, c0)
-    ) < max(_PEEL_FRACTION * max(m["level"] for m in discs), noise_floor):
+    if discs and all(m["beacon"] and m["quality"] >= 0.5 for m in discs) and _explained(
+            roi, bg, discs, r0, c0, info, max(_PEEL_FRACTION * max(m["level"] for m in discs), noise_floor)):
         # Sharp striped discs explain the window's light (renders, clean cameras): the
         # envelope path would find the same LEDs, less precisely.
         return discs
@@ -602,8 +638,16 @@ def drop_streak_fragments(frame, roll_rows, found):
     more is dropped, so that pieces of one streak do not vouch for each other.
     """
     keep = list(found)
+    look = [True] * len(keep)
+    if keep and not frame.colour and all("level" in m and "bg" in m for m in keep):
+        # Most detections have nothing that bright beyond their outline: one call finds
+        # those that have (the first test of _continued, for all at once).
+        det = np.array([[m["c"], m["r_"], m["ext_c"], m["ext_r"], m["period"], m.get("phase_line", math.nan),
+                         1.0 if m["beacon"] else 0.0, m["level"], m["bg"]] for m in keep], np.float64)
+        look = frame_kernels.streak_sides(frame.img, roll_rows, det, STREAK_LEVEL).tolist()
+    looked = {id(m) for m, lk in zip(keep, look) if lk}
     while True:
-        nxt = [m for m in keep if not _continued(frame, roll_rows, m, keep)]
+        nxt = [m for m in keep if not (id(m) in looked and _continued(frame, roll_rows, m, keep))]
         if len(nxt) == len(keep):
             return keep
         keep = nxt

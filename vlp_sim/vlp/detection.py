@@ -83,8 +83,9 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
-from . import combine, envelope, frame_kernels, stripes
-from .candidates import MAX_BLOBS, Frame, find_blobs, reduction_factor, vote_axis
+from . import combine, envelope, frame_kernels, search_kernels, stripes
+from .candidates import (AXIS_DECISIVE, AXIS_MARGIN, MAX_BLOBS, VOTE_BLOBS, Frame, find_blobs, reduction_factor,
+                         vote_axis)
 from .disc import MAX_DARK_GAP
 
 __all__ = ["LedObservation", "detect_leds", "compile_kernels", "work_limit", "WorkBudget", "DetectionCapWarning", "FEATURES_PAPER",
@@ -447,38 +448,23 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
     H, W = frame.H, frame.W
     if H < 2 or W < 2:
         return []
-    s = reduction_factor(H, W, d_min)
-    R = frame.reduced(s)
-    peak_r = float(cv2.minMaxLoc(R)[1])
-    bg, sigma, thr, floor = _noise_threshold(frame, peak_r)
-    if threshold is not None:
-        thr = thr_user
-        floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
-    floor = max(floor, 4.0 * sigma)
-    # Averaging over s x s pixels dilutes a striped LED to about its duty times its
-    # level (and the noise by s): search the reduced copy at a lower threshold.
-    thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
-    if s > 1 and threshold is None:
-        thr_r = max(thr_r, _reduced_threshold(R, peak_r))
-    counts = {}
-    blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
+    max_gap = int(min(MAX_DARK_GAP, d_max))
+    bg, sigma, thr, floor, n_blobs, n_kept, axis, boxes = _search(frame, rolling_axis, d_min, max_gap,
+                                                                  None if threshold is None else thr_user)
     budget = WorkBudget(work_limit(H, W))
-    info = {"blobs": counts["blobs"], "blobs_kept": len(blobs), "windows": 0, "windows_analysed": 0,
+    info = {"blobs": n_blobs, "blobs_kept": n_kept, "windows": 0, "windows_analysed": 0,
             "windows_skipped": 0, "work_limit": budget.total, "work_used": 0.0, "steps_refused": 0,
-            "capped": counts["blobs"] > len(blobs)}
+            "capped": n_blobs > n_kept}
     if stats is not None:
         stats.clear()
         stats.update(info)
-    if not blobs:
+    if not n_kept:
         return []
-    axis = rolling_axis if rolling_axis != "auto" else vote_axis(frame, blobs, bg)
     roll_rows = axis == "rows"
     shape_rf = (H, W) if roll_rows else (W, H)
-    max_gap = int(min(MAX_DARK_GAP, d_max))
-    boxes = combine.windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s)
     found = []
     analysed = 0
-    for _, box in sorted(((-_window_peak(R, box, roll_rows, s), box) for box in boxes), key=lambda t: t[0]):
+    for box in boxes:
         # Brightest first, while the work limit lasts.
         if not budget.take(combine.window_cost(box)):
             continue
@@ -527,6 +513,58 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
             mean_bgr=combine.mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
     obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
     return obs
+
+
+_AXIS_MODES = {"auto": 0, "rows": 1, "columns": 2}
+
+
+def _search(frame, rolling_axis, d_min, max_gap, threshold, compiled=True):
+    """Step 1 (module docstring): the frame's levels, its candidate regions, the readout
+    direction and the windows to analyse.
+
+    Returns
+    -------
+    (bg, sigma, thr, floor, n_blobs, n_kept, axis, boxes)
+        Background, noise sigma, candidate threshold and least LED level (image units);
+        candidate regions found and kept; ``"rows"`` or ``"columns"`` (None when no region
+        was kept); the windows (r0, r1, c0, c1) in the rolling frame, brightest first.
+        ``compiled=False`` takes the Python steps for 8-bit grey frames too (the reference
+        of :func:`vlp_sim.vlp.search_kernels.search_u8`'s tests).
+    """
+    H, W = frame.H, frame.W
+    s = reduction_factor(H, W, d_min)
+    R = frame.reduced(s)
+    if compiled and threshold is None and frame.img.ndim == 2 and frame.img.dtype == np.uint8:
+        # An 8-bit grey frame: the steps below in one call, with the same values.
+        st, bg, sigma, thr, floor, _, n_blobs, n_kept, rows, boxes = search_kernels.search_u8(
+            frame.img, R, s, _AXIS_MODES[rolling_axis], MAX_BLOBS, max_gap, VOTE_BLOBS, AXIS_MARGIN,
+            AXIS_DECISIVE, combine.BIG_WINDOW, combine.BIG_AREA, combine.GREEDY_BOXES)
+        if st == search_kernels.SEARCH_NO_BLOBS:
+            return bg, sigma, thr, floor, n_blobs, 0, None, []
+        if st == search_kernels.SEARCH_OK:
+            return (bg, sigma, thr, floor, n_blobs, n_kept, "rows" if rows else "columns",
+                    [tuple(b) for b in boxes.tolist()])
+    peak_r = float(cv2.minMaxLoc(R)[1])
+    bg, sigma, thr, floor = _noise_threshold(frame, peak_r)
+    if threshold is not None:
+        thr = threshold
+        floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
+    floor = max(floor, 4.0 * sigma)
+    # Averaging over s x s pixels dilutes a striped LED to about its duty times its
+    # level (and the noise by s): search the reduced copy at a lower threshold.
+    thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
+    if s > 1 and threshold is None:
+        thr_r = max(thr_r, _reduced_threshold(R, peak_r))
+    counts = {}
+    blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
+    if not blobs:
+        return bg, sigma, thr, floor, counts["blobs"], 0, None, []
+    axis = rolling_axis if rolling_axis != "auto" else vote_axis(frame, blobs, bg)
+    roll_rows = axis == "rows"
+    shape_rf = (H, W) if roll_rows else (W, H)
+    boxes = combine.windows(blobs, roll_rows, shape_rf, max_gap, R, bg, thr_r, s)
+    order = sorted(((-_window_peak(R, box, roll_rows, s), box) for box in boxes), key=lambda t: t[0])
+    return bg, sigma, thr, floor, counts["blobs"], len(blobs), axis, [box for _, box in order]
 
 
 def _window_peak(R, box, roll_rows, s):

@@ -23,7 +23,7 @@ import numpy as np
 from . import disc_kernels as kernels
 from . import frame_kernels, profile_kernels, window_kernels
 
-__all__ = ["analyse_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "MAX_GROUPS", "DISC_COST", "ELLIPSE_COST"]
+__all__ = ["analyse_window", "grey_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "MAX_GROUPS", "DISC_COST", "ELLIPSE_COST"]
 
 MAX_DARK_GAP = 200   # longest dark stripe (lines) bridged between bands of one LED: periods up to ~150 lines
 _WALK = 4             # pixels searched outwards from a band's end for a line's half-level crossing
@@ -93,6 +93,20 @@ def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, b
         float(bg), bool(edge_valid[0]), bool(edge_valid[1]), float(origin[0]), float(origin[1]), float(d_max), _WALK,
         MAX_GROUPS, budget.left if budget is not None else math.inf, ELLIPSE_COST, DISC_COST if budget is not None else 0.0,
         float(MAX_DARK_GAP), _BLURRED, float(d_min))
+
+
+def grey_window(img, roll_rows, box, shape_rf, thr, floor, d_min, d_max, budget):
+    """A window (r0, r1, c0, c1, inside the rolling frame of shape ``shape_rf``) of an
+    8-bit grey frame ``img``: its pixels, levels and first peel, in one call
+    (:func:`vlp_sim.vlp.window_kernels.grey_window`; ``thr``, ``floor``: the search
+    threshold and least LED level, image units). Its ``free`` and results go to
+    :func:`analyse_window` as ``pre``."""
+    r0, r1, c0, c1 = box
+    inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
+    return window_kernels.grey_window(
+        img, bool(roll_rows), int(r0), int(r1), int(c0), int(c1), float(thr), *inside, float(floor), MAX_BANDS,
+        c0 > 0, c1 < shape_rf[1], float(d_max), _WALK, MAX_GROUPS, budget.left if budget is not None else math.inf,
+        ELLIPSE_COST, DISC_COST if budget is not None else 0.0, float(MAX_DARK_GAP), _BLURRED, float(d_min))
 
 
 def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
@@ -203,7 +217,8 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
             "level_min": float(lev.min()) if lev_min is None else float(lev_min)}
 
 
-def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None):
+def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None,
+                   pre=None):
     """All sharp discs in one candidate window ``roi`` (float32, or uint8; rolling frame) at ``box`` (r0, c0).
 
     ``S``, ``cv2.integral`` of the window (any exact depth) or the 8-bit window itself
@@ -213,7 +228,10 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     group of bands is measured; when it refuses, the window's analysis stops there.
     ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
     found (and their blurred rims), when every band became part of a disc, else None
-    (then the caller has to look for itself). Returns the discs (detection record dicts).
+    (then the caller has to look for itself); it may be an upper bound on that pixel,
+    and then ``rest_exact`` (a function of no arguments) gives the pixel itself. ``pre``, ``(free, result)`` of
+    :func:`grey_window`, is the first peel already made. Returns the discs (detection
+    record dicts).
     """
     r0, c0 = box
     H, W = roi.shape
@@ -227,22 +245,41 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     free = None     # uint8, 1 where no band or found disc explains the pixel yet
     first = None
     clean = True    # every band so far is part of a disc: ``free`` is what no disc explains
+    # Discs found and not yet blanked in ``free`` (centre, radius: 1/16 px). They are
+    # blanked only when the light outside them may be another LED: a bound on it
+    # (window_kernels.rest_bound) usually shows it is not.
+    blank = []
     if info is not None:
         info["rest_peak"] = None
-    for _ in range(3):
-        if free is not None:
-            peak = cv2.minMaxLoc(roi, free)[1]
-        elif peak is None:
-            peak = float(roi.max())
-        # (A 1 x 5 mean below never exceeds the maximum: these two tests hold for it too.)
-        if peak - bg <= floor or (first is not None and peak - bg < _PEEL_FRACTION * first):
-            if info is not None and clean and free is not None:
-                info["rest_peak"] = float(peak)
-            break
-        use_free = free is not None
-        if free is None:
-            free = np.empty((H, W), np.uint8)   # the first peel writes it whole
-        res = _peel(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_min, d_max, budget, 6)
+    for it in range(3):
+        if it == 0 and pre is not None:
+            free, res = pre
+            use_free = False
+        else:
+            if blank:
+                bound = window_kernels.rest_bound(roi, free, np.array(blank, np.int64))
+                if bound - bg <= floor or (first is not None and bound - bg < _PEEL_FRACTION * first):
+                    # The masked maximum is no more than the bound: the test below holds for it.
+                    if info is not None and clean:
+                        info["rest_peak"] = bound
+                        info["rest_exact"] = lambda free=free, blank=blank: _blanked_peak(roi, free, blank)
+                    break
+                _blank(free, blank)
+                blank = []
+            if free is not None:
+                peak = cv2.minMaxLoc(roi, free)[1]
+            elif peak is None:
+                peak = float(roi.max())
+            # (A 1 x 5 mean below never exceeds the maximum: these two tests hold for it too.)
+            if peak - bg <= floor or (first is not None and peak - bg < _PEEL_FRACTION * first):
+                if info is not None and clean and free is not None:
+                    info["rest_peak"] = float(peak)
+                break
+            use_free = free is not None
+            if free is None:
+                free = np.empty((H, W), np.uint8)   # the first peel writes it whole
+            res = _peel(roi, S, bg, bg + 0.5 * (peak - bg), free, use_free, edge_valid, origin, d_min, d_max, budget,
+                        6)
         if res[0] in (0, 1):
             # Fewer than 6 pixels: a few hot pixels set the maximum; along a line the
             # LED is uniform, so a 1 x 5 mean finds its level without smearing the stripes.
@@ -280,13 +317,24 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
                 clean = False
                 continue
             out.append(m)
-            # Blank the found disc (and its blurred rim) before looking for dimmer LEDs.
+            # The found disc (and its blurred rim) is blanked before looking for dimmer LEDs.
             rad = max(m["ext_r"], m["ext_c"]) + 3
-            centre = (int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)))
-            cv2.circle(free, centre, int(round(rad * 16)), 0, thickness=-1, shift=4)
+            blank.append((int(round((m["c"] - c0) * 16)), int(round((m["r_"] - r0) * 16)), int(round(rad * 16))))
         if stopped:
             return out   # the work budget refused the next group
     return out
+
+
+def _blank(free, blank):
+    """Blank the discs ``blank`` (centre x, y, radius in 1/16 px) in ``free``."""
+    for cx, cy, rad in blank:
+        cv2.circle(free, (cx, cy), rad, 0, thickness=-1, shift=4)
+
+
+def _blanked_peak(roi, free, blank):
+    """The brightest pixel of ``roi`` left in ``free`` once the discs ``blank`` are blanked in it."""
+    _blank(free, blank)
+    return float(cv2.minMaxLoc(roi, free)[1])
 
 
 # -------------------------------------------------------------------- candidates

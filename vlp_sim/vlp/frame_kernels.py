@@ -30,6 +30,8 @@ The masks, runs and union-find here serve the window kernels too
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -44,9 +46,10 @@ def swar_ok(a: np.ndarray, n: int) -> bool:
     """Whether :func:`halve_u8` can take ``n`` levels of ``a`` reading it as 64-bit words:
     2-D uint8, at least ``2^n`` lines, each line contiguous, starting on an 8-byte
     boundary and a whole number of words wide."""
+    # (The word view's ``aligned`` flag, not ``a.ctypes.data``: a few microseconds less.)
     return (a.ndim == 2 and a.dtype == np.uint8 and a.shape[1] % 8 == 0 and a.shape[1] > 0
             and a.shape[0] >= (1 << n) and a.strides[1] == 1 and a.strides[0] % 8 == 0
-            and a.ctypes.data % 8 == 0)
+            and a.view(np.uint64).flags.aligned)
 
 
 def halve_u8(a: np.ndarray, n: int) -> np.ndarray:
@@ -504,3 +507,59 @@ def merge_boxes(boxes, max_gap):
     overlapping across the lines and within ``max_gap`` lines, pass by pass as the Python
     did it."""
     return _greedy_union(boxes, max_gap, 1)
+
+
+@njit(**JIT)
+def streak_sides(img, roll_rows, det, streak_level):
+    """Which detections :func:`vlp_sim.vlp.combine._continued` has to look at: those whose
+    light beyond their outline along the rolling axis, on their own columns, reaches
+    ``streak_level`` of their level on one side (the brightest pixel of the lines it
+    examines there, as it finds them).
+
+    Parameters
+    ----------
+    img : (H, W) array
+        The grey frame.
+    roll_rows : bool
+        Whether the readout lines are the image rows.
+    det : (n, 9) float64
+        Per detection: c, r_, ext_c, ext_r (rolling-frame px), period (lines), phase
+        line, beacon (1 or 0), level and bg (image units).
+    streak_level : float
+        :data:`vlp_sim.vlp.combine.STREAK_LEVEL`.
+
+    Returns
+    -------
+    (n,) bool
+    """
+    H, W = img.shape
+    Hr, Wr = (H, W) if roll_rows else (W, H)
+    out = np.zeros(det.shape[0], np.bool_)
+    for q in range(det.shape[0]):
+        c, r, ec, er, P, phase, beacon, level, bg = det[q]
+        if not (beacon != 0 and P > 0 and math.isfinite(phase)):
+            continue
+        ca, cb = max(int(math.ceil(c - ec)), 0), min(int(math.floor(c + ec)) + 1, Wr)
+        if cb - ca < 2:
+            continue
+        L = int(math.ceil(1.25 * P)) + 2
+        level = level if level > 1e-12 else 1e-12
+        for side in (-1, 1):
+            edge = r + side * (er + 1.0)
+            if side < 0:
+                lo, hi = int(math.floor(edge)) - L, int(math.floor(edge))
+            else:
+                lo, hi = int(math.ceil(edge)), int(math.ceil(edge)) + L
+            lo, hi = max(lo, 0), min(hi, Hr)
+            if hi - lo < 2:
+                continue
+            y0, y1, x0, x1 = (lo, hi, ca, cb) if roll_rows else (ca, cb, lo, hi)
+            m = img[y0, x0]
+            for y in range(y0, y1):
+                row = img[y]
+                for x in range(x0, x1):
+                    m = max(m, row[x])
+            if not float(m) - bg < streak_level * level:
+                out[q] = True
+                break
+    return out

@@ -27,7 +27,7 @@ from numba import njit
 from . import disc_kernels, profile_kernels
 from .frame_kernels import JIT, find_root, join_runs, kth, mask_words, word_runs
 
-__all__ = ["window_levels", "peel", "fit_group", "peel_fit"]
+__all__ = ["window_levels", "peel", "fit_group", "peel_fit", "grey_window", "rest_bound"]
 
 
 @njit(**JIT)
@@ -415,3 +415,144 @@ def peel_fit(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, ed
     return (status, n_px, n_bands, n_all, n_grouped, left, refused, n_done, stopped, gstat[:n_done], gsc[:n_done],
             goff[:n_done + 1], xs[:goff[n_done]], ys[:goff[n_done]], poff[:n_done + 1], vr[:n_prof], nv[:n_prof],
             lev[:n_prof])
+
+
+@njit(**JIT)
+def grey_window(img, roll_rows, r0, r1, c0, c1, thr, in_top, in_bottom, in_left, in_right, floor, max_bands,
+                edge_left, edge_right, d_max, walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap,
+                blurred, d_min):
+    """A window of an 8-bit grey frame through its levels and, when it has light enough, its first peel.
+
+    What :func:`vlp_sim.vlp.combine.window` and :func:`vlp_sim.vlp.disc.analyse_window`
+    did first for such a window, in one call: the contiguous copy of the window in the
+    rolling frame (transposed when the lines are image columns), :func:`window_levels`,
+    the noise floor of its border, and the first peel (:func:`peel_fit` at half of its
+    peak above the background, at least 6 pixels).
+
+    Parameters
+    ----------
+    img : (H, W) uint8
+        The frame.
+    roll_rows : bool
+        Whether the readout lines are the image rows (else the window is transposed).
+    r0, r1, c0, c1 : int
+        The window in the rolling frame (px).
+    thr : float
+        Search threshold: a window whose peak is not above it is skipped.
+    in_top, in_bottom, in_left, in_right : bool
+        As for :func:`window_levels`.
+    floor : float
+        Least LED level above the background (image units), before the window's own
+        noise floor.
+    max_bands ... d_min
+        As for :func:`peel_fit` (``budget_left`` the work left).
+
+    Returns
+    -------
+    code : int
+        0: the peak is not above ``thr``; 1: not bright enough above the background for a
+        peel (``peak - bg <= max(floor, noise_floor)``); 2: the first peel was made.
+    roi, free : (h, w) uint8
+        The window and the peel's free mask (unset unless ``code`` is 2).
+    peak, bg, noise_floor : float
+        :func:`window_levels`' peak and median, and ``5 (p75 - p50) / 0.674``.
+    res : tuple
+        :func:`peel_fit`'s results (those of an empty 1 x 1 window unless ``code`` is 2).
+    """
+    h, w = r1 - r0, c1 - c0
+    if roll_rows:
+        roi = img[r0:r1, c0:c1].copy()   # (a whole-array copy: ~5 x faster than line by line)
+    else:
+        roi = np.empty((h, w), np.uint8)
+        for j in range(w):
+            src = img[c0 + j]
+            for i in range(h):
+                roi[i, j] = src[r0 + i]
+    peak, bg, p50, p75 = window_levels(roi, thr, in_top, in_bottom, in_left, in_right)
+    noise_floor = 5.0 * (p75 - p50) / 0.674
+    code = 0
+    free = np.empty((h, w), np.uint8)
+    d = np.zeros((1, 1), np.uint8)
+    if peak > thr:
+        code = 1
+        fl = noise_floor if noise_floor > floor else floor
+        if not peak - bg <= fl:
+            code = 2
+    if code == 2:
+        level = np.float32(bg + 0.5 * (peak - bg))
+        t = np.int16(min(max(np.floor(level), -1), 255))
+        res = peel_fit(roi, t, free, False, 6, max_bands, roi, bg, edge_left, edge_right, 0.5 * w, 0.5 * h, d_max,
+                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
+    else:
+        res = peel_fit(d, np.int16(255), d, False, 6, max_bands, d, bg, edge_left, edge_right, 0.5, 0.5, d_max,
+                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
+    return code, roi, free, peak, bg, noise_floor, res
+
+
+@njit(**JIT)
+def rest_bound(roi, free, circles):
+    """An upper bound on what ``cv2.minMaxLoc(roi, free)[1]`` gives once each circle of
+    ``circles`` is blanked in ``free`` by ``cv2.circle(free, (cx, cy), r, 0, -1, shift=4)``.
+
+    OpenCV fills a polygon inscribed in the circle (vertices every 5 to 90 degrees, by
+    the radius: its ``EllipseEx``), with edges rounded to whole pixels: every pixel
+    whose centre lies 2 px inside the polygon's inscribed circle is blanked (checked
+    against ``cv2.circle`` on random circles, tests/test_detection_kernels.py). The
+    maximum over the pixels of ``free`` outside those (and 0) is at least the masked
+    maximum, which ``cv2.minMaxLoc`` gives as 0 when no pixel is left.
+
+    Parameters
+    ----------
+    roi : (h, w) uint8 or float32
+    free : (h, w) uint8
+        0 or 1.
+    circles : (k, 3) int64
+        Centre x, y and radius in 1/16 px (``shift=4``).
+
+    Returns
+    -------
+    float
+    """
+    H, W = roi.shape
+    k = circles.shape[0]
+    cx = np.empty(k)
+    cy = np.empty(k)
+    in2 = np.empty(k)
+    for q in range(k):
+        cx[q], cy[q] = circles[q, 0] / 16.0, circles[q, 1] / 16.0
+        r16 = circles[q, 2]
+        rr = (r16 * 4096 + 32768) >> 16   # the radius that sets OpenCV's vertex spacing
+        step = 90.0 if rr < 3 else (30.0 if rr < 10 else (18.0 if rr < 15 else 5.0))
+        ri = (r16 / 16.0) * math.cos(math.pi * step / 360.0) - 2.0
+        in2[q] = ri * ri if ri > 0 else -1.0
+    lo = np.empty(k, np.int64)
+    hi = np.empty(k, np.int64)
+    best = roi[0, 0] * 0
+    for y in range(H):
+        # Pixels lo..hi of this line lie surely inside circle q; joined into one sorted
+        # list of blanked spans.
+        n = 0
+        for q in range(k):
+            dy = y - cy[q]
+            h2 = in2[q] - dy * dy
+            if h2 >= 0:
+                h = math.sqrt(h2)
+                a, b = int(math.ceil(cx[q] - h)), int(math.floor(cx[q] + h))
+                a, b = max(a, 0), min(b, W - 1)
+                if a <= b:
+                    t = n
+                    while t > 0 and lo[t - 1] > a:
+                        lo[t], hi[t] = lo[t - 1], hi[t - 1]
+                        t -= 1
+                    lo[t], hi[t] = a, b
+                    n += 1
+        row = roi[y]
+        frow = free[y]
+        x = 0
+        for t in range(n + 1):
+            end = lo[t] if t < n else W
+            for j in range(x, end):
+                best = max(best, row[j] * frow[j])
+            if t < n:
+                x = max(x, hi[t] + 1)
+    return max(float(best), 0.0)
