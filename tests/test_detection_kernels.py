@@ -482,3 +482,54 @@ def test_streak_sides_is_the_first_test_of_continued():
             want = [_streak_test_reference(frame, roll_rows, m) for m in dets]
             assert got.tolist() == want
             assert 4 < sum(want) < 196   # both answers are tested
+
+
+def test_disc_records_are_the_python_records():
+    # disc_records (status 2: circles with their stripes measured) against disc._disc on
+    # the groups of many windows: striped discs of many sizes, periods and duties, cut by
+    # the window's and the image's borders, sharp and blurred, with noise.
+    from vlp_sim.vlp import disc
+    rng = np.random.default_rng(11)
+    n_cmp = 0
+    for trial in range(300):
+        h, w = int(rng.integers(40, 200)), int(rng.integers(40, 200))
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+        r = rng.uniform(4, 0.6 * min(h, w))
+        cx, cy = rng.uniform(-0.3 * r, w + 0.3 * r), rng.uniform(-0.3 * r, h + 0.3 * r)
+        period = rng.uniform(3, 60)
+        on = ((yy + rng.uniform(0, period)) % period) < rng.uniform(0.2, 0.8) * period
+        img = 10.0 + 180.0 * (((xx - cx) ** 2 + (yy - cy) ** 2 < r * r) & on)
+        if trial % 3 == 0:
+            img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 2.0))
+        img = np.clip(img + rng.normal(0, rng.uniform(0, 4), img.shape), 0, 255).astype(np.uint8)
+        r0, c0 = int(rng.integers(0, 3)) * int(rng.integers(0, 50)), int(rng.integers(0, 3)) * int(rng.integers(0, 50))
+        img_shape = (r0 + h + int(rng.integers(0, 2)) * 30, c0 + w + int(rng.integers(0, 2)) * 30)
+        bg = float(np.median(img))
+        peak = float(img.max())
+        if peak - bg < 20:
+            continue
+        free = np.empty((h, w), np.uint8)
+        res = disc._peel(img, img, bg, bg + 0.5 * (peak - bg), free, False, (c0 > 0, c0 + w < img_shape[1]),
+                         (0.5 * w, 0.5 * h), 10.0, 2500.0, None, 6)
+        gstat, gsc, goff, xs, ys, poff, vr, nv, lev = res[9:]
+        recs = window_kernels.disc_records(gstat, gsc, goff, np.diff(poff), r0, c0, h, w, img_shape[0],
+                                           img_shape[1], disc._BLURRED).tolist()
+        for g in range(gstat.size):
+            if gstat[g] != 2:
+                continue
+            q0, q1, p0, p1 = goff[g], goff[g + 1], poff[g], poff[g + 1]
+            sc = gsc[g].tolist()
+            want = disc._disc(2, xs[q0:q1], ys[q0:q1], sc[:14], [vr[p0:p1], nv[p0:p1], lev[p0:p1]] + sc[14:],
+                              (h, w), img, bg, (r0, c0), img_shape, 10.0, 2500.0)
+            got = disc._record(recs[g], bg, (lev[p0:p1], nv[p0:p1], vr[p0:p1] + r0))
+            if want is None:
+                assert math.isnan(recs[g][0])
+                continue
+            assert list(got) == list(want)
+            for k in want:
+                if k == "profile":
+                    assert all(np.array_equal(a, b) for a, b in zip(got[k], want[k]))
+                else:
+                    assert type(got[k]) is type(want[k]) and (got[k] == want[k] or (got[k] != got[k] and want[k] != want[k])), k
+            n_cmp += 1
+    assert n_cmp > 60

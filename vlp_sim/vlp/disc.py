@@ -115,8 +115,10 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
     scalars ``sc``: edge_w ... gain, and the stripe profile and its scalars ``prof``);
     None when it is no LED.
 
-    The kernel fitted the circle and, unless an ellipse is to be tried (status 3),
-    measured the stripes: a group's chord ends (their rim width: px, ~1.5 for a sharp
+    (:func:`analyse_window` takes the records of status 2 from
+    :func:`vlp_sim.vlp.window_kernels.disc_records`, the same arithmetic compiled, which
+    tests/test_detection_kernels.py holds to this.) The kernel fitted the circle and,
+    unless an ellipse is to be tried (status 3), measured the stripes: a group's chord ends (their rim width: px, ~1.5 for a sharp
     antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit wall
     ramps over much of its radius), Kasa then Gauss-Newton. One thin band does not fix
     the curvature: its widest chord is taken as the diameter through its middle
@@ -131,7 +133,6 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
     edge_w, top, bottom, left, right, widest, n_bright, touch_any, fitted, cx, cy, r, rms, gain = sc
     top, bottom, n_bright = int(top), int(bottom), int(n_bright)
     touch_any, fitted = bool(touch_any), bool(fitted)
-    span = bottom - top + 1
     shape = ("circle", cx, cy, r)
     a_ax = b_ax = ext_c = ext_r = r
     if status == 3:
@@ -150,7 +151,8 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
         # too): edge noise of at least 0.05 px, plus a bias that grows with the blur.
         # A short arc (most of the disc in a dark stripe) magnifies both.
         centre_se = gain * max(rms, 0.05 + 0.05 * max(edge_w - _BLURRED, 0.0))
-        geom_q = 1.0 / (1.0 + (centre_se / 0.25) ** 2)
+        e = centre_se / 0.25
+        geom_q = 1.0 / (1.0 + e * e)
     else:
         geom_q = 0.2
     if status == 3:
@@ -177,7 +179,7 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
     vr, nv, lev, ok, plateau, n_on, P, Wd, n_edges, P_se, rise = prof
     n_on, n_edges = int(n_on), int(n_edges)
     sharp_lim = max(3.0, 0.2 * r)
-    sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) ** 2
+    sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) * (sharp_lim / edge_w)
     if not ok:
         return None   # no line inside the disc, or nothing above the background
     duty = Wd / P if math.isfinite(Wd) else n_on / lev.size
@@ -193,7 +195,8 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
         # An unstriped disc is an LED only if it fits inside one bright stripe, so its
         # extent along the rolling axis must stay under the longest supported period.
         base = 0.45 * min(max(1.0 - 2 * r / 150.0, 0.0), 1.0)
-    fit_q = 1.0 / (1.0 + (rms / max(0.5, 0.02 * r)) ** 2)
+    e = rms / max(0.5, 0.02 * r)
+    fit_q = 1.0 / (1.0 + e * e)
     pts_q = 1.0 if x.size >= 8 else 0.6
     quality = fit_q * sharp_q * pts_q * geom_q
     conf = base * quality
@@ -215,6 +218,15 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
             "n_edges": n_edges, "striped": bool(striped), "profile": (lev, nv, vr + r0), "rise": rise + r0,
             "edge_w": float(edge_w), "method": "disc",
             "level_min": float(lev.min()) if lev_min is None else float(lev_min)}
+
+
+def _record(v, bg, profile):
+    """:func:`_disc`'s record from a row of :func:`vlp_sim.vlp.window_kernels.disc_records` (a list)."""
+    return {"c": v[0], "r_": v[1], "ext_c": v[2], "ext_r": v[3], "area": v[4], "stripes": int(v[5]), "duty": v[6],
+            "period": v[7], "conf": v[8], "touch": v[9] != 0.0, "radius": v[10], "quality": v[11],
+            "rim_quality": v[12], "level": v[13], "bg": float(bg), "period_se": v[14], "n_edges": int(v[15]),
+            "striped": v[16] != 0.0, "profile": profile, "rise": v[17], "edge_w": v[18], "method": "disc",
+            "level_min": v[19]}
 
 
 def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=None, budget=None, info=None,
@@ -308,11 +320,19 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         if n_grouped != n_bands:
             clean = False   # too many groups: a textured surface
         rows = gsc.tolist()
+        stats = gstat.tolist()
+        # Circles with their stripes measured: their records in one call (the arithmetic
+        # of _disc, compiled).
+        recs = (window_kernels.disc_records(gstat, gsc, goff, np.diff(poff), r0, c0, H, W, img_shape[0], img_shape[1],
+                                            _BLURRED).tolist() if 2 in stats else None)
         for g in range(n_done):
             sc = rows[g]
             q0, q1, p0, p1 = goff[g], goff[g + 1], poff[g], poff[g + 1]
-            m = _disc(int(gstat[g]), xs[q0:q1], ys[q0:q1], sc[:14], [vr[p0:p1], nv[p0:p1], lev[p0:p1]] + sc[14:],
-                      (H, W), S, bg, (r0, c0), img_shape, d_min, d_max)
+            if stats[g] == 2:
+                m = _record(recs[g], bg, (lev[p0:p1], nv[p0:p1], vr[p0:p1] + r0))
+            else:
+                m = _disc(stats[g], xs[q0:q1], ys[q0:q1], sc[:14], [vr[p0:p1], nv[p0:p1], lev[p0:p1]] + sc[14:],
+                          (H, W), S, bg, (r0, c0), img_shape, d_min, d_max)
             if m is None:
                 clean = False
                 continue

@@ -40,13 +40,15 @@ def line_sum(S, W, r, a, e):
     return S.flat[i1 + e] - S.flat[i1 + a] - S.flat[i0 + e] + S.flat[i0 + a]
 
 
-@overload(line_sum, jit_options=JIT)
+@overload(line_sum, jit_options=JIT, inline="always")
 def _line_sum_typed(S, W, r, a, e):
     if isinstance(S.dtype, types.Integer) and S.dtype.bitwidth == 8:
         def direct(S, W, r, a, e):
-            row = S[r]
+            # (A slice indexed from 0: indices known non-negative, so no wrap-around
+            # test per pixel and the loop vectorises, ~10 x faster than row[a:e] by index.)
+            row = S[r, a:e]
             t = 0
-            for x in range(a, e):
+            for x in range(row.size):
                 t += row[x]
             return t
         return direct

@@ -22,12 +22,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from . import disc_kernels, profile_kernels
 from .frame_kernels import JIT, find_root, join_runs, kth, mask_words, word_runs
 
-__all__ = ["window_levels", "peel", "fit_group", "peel_fit", "grey_window", "rest_bound"]
+__all__ = ["window_levels", "peel", "fit_group", "peel_fit", "grey_window", "rest_bound", "disc_records"]
 
 
 @njit(**JIT)
@@ -489,6 +490,46 @@ def grey_window(img, roll_rows, r0, r1, c0, c1, thr, in_top, in_bottom, in_left,
     return code, roi, free, peak, bg, noise_floor, res
 
 
+def _span_max(row, frow, x0, x1):
+    """The largest of 0 and the pixels ``row[x0:x1]`` where ``frow`` is 1."""
+    m = row[0] - row[0]
+    for j in range(x0, x1):
+        v = row[j] if frow[j] != 0 else row[0] - row[0]
+        m = max(m, v)
+    return m
+
+
+@njit(**JIT)
+def _span_max_bytes(row, frow, x0, x1):
+    # Masked with 0x00 / 0xFF, kept in bytes, on slices indexed from 0 (no wrap-around
+    # test per pixel): the loop vectorises, ~10 x faster.
+    seg = row[x0:x1]
+    fseg = frow[x0:x1]
+    m = np.uint8(0)
+    for j in range(seg.size):
+        v = np.uint8(seg[j] & np.uint8(-np.int8(fseg[j])))
+        m = m if m > v else v
+    return m
+
+
+@overload(_span_max, jit_options=JIT, inline="always")
+def _span_max_typed(row, frow, x0, x1):
+    if isinstance(row.dtype, types.Integer) and row.dtype.bitwidth == 8:
+        def bytes_(row, frow, x0, x1):
+            return _span_max_bytes(row, frow, x0, x1)
+        return bytes_
+
+    def other(row, frow, x0, x1):
+        seg = row[x0:x1]
+        fseg = frow[x0:x1]
+        m = np.float64(0.0)
+        for j in range(seg.size):
+            v = np.float64(seg[j]) if fseg[j] != 0 else 0.0
+            m = m if m > v else v
+        return m
+    return other
+
+
 @njit(**JIT)
 def rest_bound(roi, free, circles):
     """An upper bound on what ``cv2.minMaxLoc(roi, free)[1]`` gives once each circle of
@@ -525,12 +566,13 @@ def rest_bound(roi, free, circles):
         step = 90.0 if rr < 3 else (30.0 if rr < 10 else (18.0 if rr < 15 else 5.0))
         ri = (r16 / 16.0) * math.cos(math.pi * step / 360.0) - 2.0
         in2[q] = ri * ri if ri > 0 else -1.0
-    lo = np.empty(k, np.int64)
-    hi = np.empty(k, np.int64)
-    best = roi[0, 0] * 0
+    # Pixels lo..hi of line y lie surely inside one of the circles: the spans of each
+    # line, sorted (found first, in a loop of their own: the maximum's loop below then
+    # vectorises).
+    lo = np.empty((H, k + 1), np.int64)
+    hi = np.empty((H, k + 1), np.int64)
+    ns = np.zeros(H, np.int64)
     for y in range(H):
-        # Pixels lo..hi of this line lie surely inside circle q; joined into one sorted
-        # list of blanked spans.
         n = 0
         for q in range(k):
             dy = y - cy[q]
@@ -540,19 +582,112 @@ def rest_bound(roi, free, circles):
                 a, b = int(math.ceil(cx[q] - h)), int(math.floor(cx[q] + h))
                 a, b = max(a, 0), min(b, W - 1)
                 if a <= b:
-                    t = n
-                    while t > 0 and lo[t - 1] > a:
-                        lo[t], hi[t] = lo[t - 1], hi[t - 1]
-                        t -= 1
-                    lo[t], hi[t] = a, b
+                    p = n
+                    while p > 0 and lo[y, p - 1] > a:
+                        lo[y, p], hi[y, p] = lo[y, p - 1], hi[y, p - 1]
+                        p -= 1
+                    lo[y, p], hi[y, p] = a, b
                     n += 1
+        lo[y, n] = W
+        ns[y] = n
+    best = 0.0
+    for y in range(H):
         row = roi[y]
         frow = free[y]
         x = 0
-        for t in range(n + 1):
-            end = lo[t] if t < n else W
-            for j in range(x, end):
-                best = max(best, row[j] * frow[j])
-            if t < n:
-                x = max(x, hi[t] + 1)
+        for t in range(ns[y] + 1):
+            sm = _span_max(row, frow, x, lo[y, t])
+            best = best if best > sm else sm
+            x = max(x, hi[y, t] + 1)
     return max(float(best), 0.0)
+
+
+@njit(**JIT, inline="always")
+def _pmax(a, b):
+    # Python's max(a, b): a unless b > a (so NaN and the sign of zero come out the same).
+    return b if b > a else a
+
+
+@njit(**JIT, inline="always")
+def _pmin(a, b):
+    return b if b < a else a
+
+
+@njit(**JIT)
+def disc_records(gstat, gsc, goff, lev_n, r0, c0, H, W, Hi, Wi, blurred):
+    """The detection record of each group of a peel whose circle and stripes :func:`peel_fit` measured.
+
+    The arithmetic of :func:`vlp_sim.vlp.disc._disc` for status 2 (a circle whose
+    stripes are measured), in its order and with Python's ``min`` / ``max``: confidence
+    from the rim residual, sharpness, point count and centre error; the touch test; the
+    centre in the rolling frame.
+
+    Parameters
+    ----------
+    gstat, gsc, goff : arrays
+        :func:`peel_fit`'s group statuses, scalars and chord-end offsets.
+    lev_n : (n_done,) int64
+        Lines of each group's stripe profile.
+    r0, c0 : int
+        The window's origin in the rolling frame (px).
+    H, W : int
+        The window's size; ``Hi``, ``Wi``: the rolling frame's.
+    blurred : float
+        Rim width (px) above which the image counts as blurred.
+
+    Returns
+    -------
+    (n_done, 20) float64
+        One row per group: the record's c, r_, ext_c, ext_r, area, stripes, duty, period,
+        conf, touch, radius, quality, rim_quality, level, period_se, n_edges, striped,
+        rise, edge_w and level_min (booleans as 1.0 / 0.0, counts as whole numbers);
+        nan rows for groups of any other status.
+    """
+    n = gstat.size
+    out = np.full((n, 20), np.nan)
+    for g in range(n):
+        if gstat[g] != 2:
+            continue
+        sc = gsc[g]
+        edge_w, top, bottom = sc[0], int(sc[1]), int(sc[2])
+        n_bright, touch_any, fitted = int(sc[6]), sc[7] != 0, sc[8] != 0
+        cx, cy, r, rms, gain = sc[9], sc[10], sc[11], sc[12], sc[13]
+        plateau, n_on, P, Wd, n_edges, P_se, rise, lev_min = (sc[14], int(sc[15]), sc[16], sc[17], int(sc[18]),
+                                                               sc[19], sc[20], sc[21])
+        ext_c = ext_r = r
+        if fitted:
+            centre_se = gain * _pmax(rms, 0.05 + 0.05 * _pmax(edge_w - blurred, 0.0))
+            e = centre_se / 0.25
+            geom_q = 1.0 / (1.0 + e * e)
+        else:
+            geom_q = 0.2
+        sharp_lim = _pmax(3.0, 0.2 * r)
+        sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) * (sharp_lim / edge_w)
+        duty = Wd / P if math.isfinite(Wd) else n_on / lev_n[g]
+        if not math.isfinite(P):
+            P = 0.0
+        striped = n_edges >= 1 or n_bright >= 2
+        if P > 0:
+            base = 0.95
+        elif striped:
+            base = 0.55
+        else:
+            base = 0.45 * _pmin(_pmax(1.0 - 2 * r / 150.0, 0.0), 1.0)
+        e = rms / _pmax(0.5, 0.02 * r)
+        fit_q = 1.0 / (1.0 + e * e)
+        pts_q = 1.0 if goff[g + 1] - goff[g] >= 8 else 0.6
+        quality = fit_q * sharp_q * pts_q * geom_q
+        conf = base * quality
+        rim_q = fit_q * sharp_q
+        gcx, gcy = cx + c0, cy + r0
+        touch = touch_any or (r0 == 0 and top == 0) or (r0 + H == Hi and bottom == H - 1)
+        touch = touch or gcx - ext_c < -1.0 or gcx + ext_c > Wi or gcy - ext_r < -1.0 or gcy + ext_r > Hi
+        if touch:
+            conf *= 0.5
+        row = out[g]
+        row[0], row[1], row[2], row[3], row[4] = gcx, gcy, ext_c, ext_r, math.pi * r * r
+        row[5], row[6], row[7] = n_bright, _pmin(_pmax(duty, 0.0), 1.0), P
+        row[8], row[9], row[10], row[11], row[12] = _pmin(_pmax(conf, 0.0), 1.0), 1.0 if touch else 0.0, r, quality, rim_q
+        row[13], row[14], row[15], row[16] = plateau, P_se if P > 0 else np.inf, n_edges, 1.0 if striped else 0.0
+        row[17], row[18], row[19] = rise + r0, edge_w, lev_min
+    return out
