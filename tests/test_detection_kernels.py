@@ -406,19 +406,22 @@ def test_grey_window_is_the_python_window_start(roll_rows):
     # peel_fit at half the peak above the background.
     from vlp_sim.vlp import disc
     rng = np.random.default_rng(3)
-    yy, xx = np.mgrid[0:300, 0:400]
-    img = (8 + 200 * ((((xx - 180) ** 2 + (yy - 140) ** 2) < 50 ** 2) & ((yy // 6) % 2 == 0))).astype(np.float64)
-    img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    yy, xx = np.mgrid[0:300, 0:400].astype(np.float64)
+    cover = sum((((xx + dx - 180.3) ** 2 + (yy + dy - 140.6) ** 2) < 50 ** 2) for dx in (-0.375, -0.125, 0.125, 0.375)
+                for dy in (-0.375, -0.125, 0.125, 0.375)) / 16.0   # an antialiased disc: circles fit it closely
+    img = 8 + 200 * cover * ((((yy if roll_rows else xx) + 0.5) // 6) % 2 == 0)   # stripes across the readout lines
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
     shape_rf = img.shape if roll_rows else img.shape[::-1]
     boxes = [(60, 230, 100, 260), (0, 120, 0, 90), (100, shape_rf[0], 150, shape_rf[1]), (10, 14, 10, 30)]
+    n_bound = [0]
     for box in boxes:
         for thr, floor in ((20.0, 10.2), (20.0, 400.0), (300.0, 10.2)):
             r0, r1, c0, c1 = box
             native = img[r0:r1, c0:c1] if roll_rows else cv2.transpose(np.ascontiguousarray(img[c0:c1, r0:r1]))
             inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
             peak, bg, p50, p75 = window_kernels.window_levels(native, thr, *inside)
-            code, roi, free, g_peak, g_bg, g_nf, res = disc.grey_window(img, roll_rows, box, shape_rf, thr, floor,
-                                                                         10.0, 2500.0, None)
+            code, roi, free, g_peak, g_bg, g_nf, res, recs, bound = disc.grey_window(
+                img, roll_rows, box, shape_rf, thr, floor, 10.0, 2500.0, None)
             assert np.array_equal(roi, native)
             assert g_peak == peak
             if not peak > thr:
@@ -437,6 +440,19 @@ def test_grey_window_is_the_python_window_start(roll_rows):
             assert np.array_equal(free, ref_free)
             for g, r in zip(res, ref):
                 assert np.array_equal(np.asarray(g), np.asarray(r), equal_nan=True)
+            gstat, gsc, goff, poff = ref[9], ref[10], ref[11], ref[14]
+            want = window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, *roi.shape, *shape_rf, disc._BLURRED)
+            assert np.array_equal(recs, want, equal_nan=True)
+            # The bound of the light left once the measured discs are blanked, as
+            # analyse_window blanks them (when they are all the peel's discs).
+            circles = [(int(round((v[0] - c0) * 16)), int(round((v[1] - r0) * 16)), int(round((max(v[3], v[2]) + 3) * 16)))
+                       for v, st in zip(want.tolist(), gstat.tolist()) if st == 2]
+            if circles and 3 not in gstat.tolist() and not ref[8]:
+                assert bound == window_kernels.rest_bound(roi, ref_free, np.array(circles, np.int64))
+                n_bound[0] += 1
+            else:
+                assert math.isnan(bound)
+    assert n_bound[0] >= 1
 
 
 def _streak_test_reference(img, roll_rows, m):
@@ -512,7 +528,7 @@ def test_disc_records_are_the_python_records():
         res = disc._peel(img, img, bg, bg + 0.5 * (peak - bg), free, False, (c0 > 0, c0 + w < img_shape[1]),
                          (0.5 * w, 0.5 * h), 10.0, 2500.0, None, 6)
         gstat, gsc, goff, xs, ys, poff, vr, nv, lev = res[9:]
-        recs = window_kernels.disc_records(gstat, gsc, goff, np.diff(poff), r0, c0, h, w, img_shape[0],
+        recs = window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, h, w, img_shape[0],
                                            img_shape[1], disc._BLURRED).tolist()
         for g in range(gstat.size):
             if gstat[g] != 2:

@@ -358,12 +358,12 @@ def window(frame, box, roll_rows, shape_rf, sigma, floor, thr, d_min, d_max, p_m
         # call (the values of the steps below and of analyse_window's first peel).
         if r1 - r0 < 2 or c1 - c0 < 3:
             return []
-        code, roi, free, peak, bg, noise_floor, res = disc_grey_window(frame.img, roll_rows, box, shape_rf, thr,
-                                                                       floor, d_min, d_max, budget)
+        code, roi, free, peak, bg, noise_floor, res, recs, bound = disc_grey_window(
+            frame.img, roll_rows, box, shape_rf, thr, floor, d_min, d_max, budget)
         if code == 0:
             return []
         return _window_discs(frame, box, roll_rows, shape_rf, sigma, floor, d_min, d_max, p_max, budget, roi, roi,
-                             peak, bg, noise_floor, (free, res) if code == 2 else None)
+                             peak, bg, noise_floor, (free, res, recs, bound) if code == 2 else None)
     native = frame.crop_grey(r0, r1, c0, c1, native=True) if roll_rows else frame.crop_grey(c0, c1, r0, r1, native=True)
     if not roll_rows:
         # One contiguous transposed copy (OpenCV's is the fastest), shared by the float

@@ -242,6 +242,17 @@ class LedObservation:
     mean_bgr: tuple = (0.0, 0.0, 0.0)
     method: str = "disc"
 
+    @classmethod
+    def _of(cls, fields: dict) -> "LedObservation":
+        """An observation from a dict of all its fields, in order (what :func:`detect_leds`
+        makes; a frozen dataclass's ``__init__`` sets each field through
+        ``object.__setattr__``, ~3 x slower)."""
+        if fields.keys() != cls.__dataclass_fields__.keys():
+            raise VlpSimError(f"LedObservation: fields {sorted(fields)} given, {sorted(cls.__dataclass_fields__)} expected")
+        obs = object.__new__(cls)
+        obs.__dict__.update(fields)
+        return obs
+
     def features(self, kind: str = "paper") -> np.ndarray:
         """Feature vector for the LED-ID classifier.
 
@@ -503,14 +514,15 @@ def detect_leds(image: np.ndarray, rolling_axis: str = "auto", *, min_diameter_p
             center, bbox = (r, c), (rr0, c0, rr1, c1)
         beacon = bool(m["beacon"])
         contrast = m.get("contrast", math.nan)
-        obs.append(LedObservation(
-            center_px=(float(center[0]), float(center[1])), bbox=tuple(int(b) for b in bbox),
-            area_px=float(m["area"]), bright_stripes=int(m["stripes"]), duty_ratio=float(m["duty"]),
-            stripe_period_rows=float(m["period"]), confidence=float(min(max(m["conf"], 0.0), 1.0)),
-            touches_border=bool(m["touch"]), radius_px=float(m["radius"]), rolling_axis=axis,
-            period_std_rows=float(m["period_std"]) if beacon and m["period"] > 0 else 0.0,
-            is_beacon=beacon, stripe_contrast=float(contrast) if math.isfinite(contrast) else 0.0,
-            mean_bgr=combine.mean_bgr(frame, bbox, center, m), method=m.get("method", "disc")))
+        # (math.floor gives ints: bbox is a tuple of ints.)
+        obs.append(LedObservation._of({
+            "center_px": (float(center[0]), float(center[1])), "bbox": bbox,
+            "area_px": float(m["area"]), "bright_stripes": int(m["stripes"]), "duty_ratio": float(m["duty"]),
+            "stripe_period_rows": float(m["period"]), "confidence": float(min(max(m["conf"], 0.0), 1.0)),
+            "touches_border": bool(m["touch"]), "radius_px": float(m["radius"]), "rolling_axis": axis,
+            "period_std_rows": float(m["period_std"]) if beacon and m["period"] > 0 else 0.0,
+            "is_beacon": beacon, "stripe_contrast": float(contrast) if math.isfinite(contrast) else 0.0,
+            "mean_bgr": combine.mean_bgr(frame, bbox, center, m), "method": m.get("method", "disc")}))
     obs.sort(key=lambda o: (o.center_px[1], o.center_px[0]))
     return obs
 

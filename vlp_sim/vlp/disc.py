@@ -99,12 +99,13 @@ def grey_window(img, roll_rows, box, shape_rf, thr, floor, d_min, d_max, budget)
     """A window (r0, r1, c0, c1, inside the rolling frame of shape ``shape_rf``) of an
     8-bit grey frame ``img``: its pixels, levels and first peel, in one call
     (:func:`vlp_sim.vlp.window_kernels.grey_window`; ``thr``, ``floor``: the search
-    threshold and least LED level, image units). Its ``free`` and results go to
-    :func:`analyse_window` as ``pre``."""
+    threshold and least LED level, image units). Its ``free``, peel, records and bound
+    go to :func:`analyse_window` as ``pre``."""
     r0, r1, c0, c1 = box
     inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
     return window_kernels.grey_window(
-        img, bool(roll_rows), int(r0), int(r1), int(c0), int(c1), float(thr), *inside, float(floor), MAX_BANDS,
+        img, bool(roll_rows), int(r0), int(r1), int(c0), int(c1), int(shape_rf[0]), int(shape_rf[1]), float(thr),
+        *inside, float(floor), MAX_BANDS,
         c0 > 0, c1 < shape_rf[1], float(d_max), _WALK, MAX_GROUPS, budget.left if budget is not None else math.inf,
         ELLIPSE_COST, DISC_COST if budget is not None else 0.0, float(MAX_DARK_GAP), _BLURRED, float(d_min))
 
@@ -241,9 +242,9 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     ``info`` (a dict) receives ``rest_peak``: the brightest pixel outside the discs
     found (and their blurred rims), when every band became part of a disc, else None
     (then the caller has to look for itself); it may be an upper bound on that pixel,
-    and then ``rest_exact`` (a function of no arguments) gives the pixel itself. ``pre``, ``(free, result)`` of
-    :func:`grey_window`, is the first peel already made. Returns the discs (detection
-    record dicts).
+    and then ``rest_exact`` (a function of no arguments) gives the pixel itself.
+    ``pre``, ``(free, result, records, bound)`` of :func:`grey_window`, is the first peel
+    already made. Returns the discs (detection record dicts).
     """
     r0, c0 = box
     H, W = roi.shape
@@ -261,15 +262,17 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     # blanked only when the light outside them may be another LED: a bound on it
     # (window_kernels.rest_bound) usually shows it is not.
     blank = []
+    recs = bound = None
     if info is not None:
         info["rest_peak"] = None
     for it in range(3):
         if it == 0 and pre is not None:
-            free, res = pre
+            free, res, recs, bound = pre
             use_free = False
         else:
             if blank:
-                bound = window_kernels.rest_bound(roi, free, np.array(blank, np.int64))
+                if it != 1 or bound is None or bound != bound:
+                    bound = window_kernels.rest_bound(roi, free, np.array(blank, np.int64))
                 if bound - bg <= floor or (first is not None and bound - bg < _PEEL_FRACTION * first):
                     # The masked maximum is no more than the bound: the test below holds for it.
                     if info is not None and clean:
@@ -323,8 +326,11 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         stats = gstat.tolist()
         # Circles with their stripes measured: their records in one call (the arithmetic
         # of _disc, compiled).
-        recs = (window_kernels.disc_records(gstat, gsc, goff, np.diff(poff), r0, c0, H, W, img_shape[0], img_shape[1],
-                                            _BLURRED).tolist() if 2 in stats else None)
+        if it > 0 or pre is None:
+            recs = (window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, H, W, img_shape[0], img_shape[1],
+                                                _BLURRED) if 2 in stats else None)
+        if recs is not None:
+            recs = recs.tolist()
         for g in range(n_done):
             sc = rows[g]
             q0, q1, p0, p1 = goff[g], goff[g + 1], poff[g], poff[g + 1]

@@ -418,78 +418,6 @@ def peel_fit(roi, level, free, use_free, min_px, max_bands, S, bg, edge_left, ed
             lev[:n_prof])
 
 
-@njit(**JIT)
-def grey_window(img, roll_rows, r0, r1, c0, c1, thr, in_top, in_bottom, in_left, in_right, floor, max_bands,
-                edge_left, edge_right, d_max, walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap,
-                blurred, d_min):
-    """A window of an 8-bit grey frame through its levels and, when it has light enough, its first peel.
-
-    What :func:`vlp_sim.vlp.combine.window` and :func:`vlp_sim.vlp.disc.analyse_window`
-    did first for such a window, in one call: the contiguous copy of the window in the
-    rolling frame (transposed when the lines are image columns), :func:`window_levels`,
-    the noise floor of its border, and the first peel (:func:`peel_fit` at half of its
-    peak above the background, at least 6 pixels).
-
-    Parameters
-    ----------
-    img : (H, W) uint8
-        The frame.
-    roll_rows : bool
-        Whether the readout lines are the image rows (else the window is transposed).
-    r0, r1, c0, c1 : int
-        The window in the rolling frame (px).
-    thr : float
-        Search threshold: a window whose peak is not above it is skipped.
-    in_top, in_bottom, in_left, in_right : bool
-        As for :func:`window_levels`.
-    floor : float
-        Least LED level above the background (image units), before the window's own
-        noise floor.
-    max_bands ... d_min
-        As for :func:`peel_fit` (``budget_left`` the work left).
-
-    Returns
-    -------
-    code : int
-        0: the peak is not above ``thr``; 1: not bright enough above the background for a
-        peel (``peak - bg <= max(floor, noise_floor)``); 2: the first peel was made.
-    roi, free : (h, w) uint8
-        The window and the peel's free mask (unset unless ``code`` is 2).
-    peak, bg, noise_floor : float
-        :func:`window_levels`' peak and median, and ``5 (p75 - p50) / 0.674``.
-    res : tuple
-        :func:`peel_fit`'s results (those of an empty 1 x 1 window unless ``code`` is 2).
-    """
-    h, w = r1 - r0, c1 - c0
-    if roll_rows:
-        roi = img[r0:r1, c0:c1].copy()   # (a whole-array copy: ~5 x faster than line by line)
-    else:
-        roi = np.empty((h, w), np.uint8)
-        for j in range(w):
-            src = img[c0 + j]
-            for i in range(h):
-                roi[i, j] = src[r0 + i]
-    peak, bg, p50, p75 = window_levels(roi, thr, in_top, in_bottom, in_left, in_right)
-    noise_floor = 5.0 * (p75 - p50) / 0.674
-    code = 0
-    free = np.empty((h, w), np.uint8)
-    d = np.zeros((1, 1), np.uint8)
-    if peak > thr:
-        code = 1
-        fl = noise_floor if noise_floor > floor else floor
-        if not peak - bg <= fl:
-            code = 2
-    if code == 2:
-        level = np.float32(bg + 0.5 * (peak - bg))
-        t = np.int16(min(max(np.floor(level), -1), 255))
-        res = peel_fit(roi, t, free, False, 6, max_bands, roi, bg, edge_left, edge_right, 0.5 * w, 0.5 * h, d_max,
-                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
-    else:
-        res = peel_fit(d, np.int16(255), d, False, 6, max_bands, d, bg, edge_left, edge_right, 0.5, 0.5, d_max,
-                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
-    return code, roi, free, peak, bg, noise_floor, res
-
-
 def _span_max(row, frow, x0, x1):
     """The largest of 0 and the pixels ``row[x0:x1]`` where ``frow`` is 1."""
     m = row[0] - row[0]
@@ -614,7 +542,7 @@ def _pmin(a, b):
 
 
 @njit(**JIT)
-def disc_records(gstat, gsc, goff, lev_n, r0, c0, H, W, Hi, Wi, blurred):
+def disc_records(gstat, gsc, goff, poff, r0, c0, H, W, Hi, Wi, blurred):
     """The detection record of each group of a peel whose circle and stripes :func:`peel_fit` measured.
 
     The arithmetic of :func:`vlp_sim.vlp.disc._disc` for status 2 (a circle whose
@@ -624,10 +552,8 @@ def disc_records(gstat, gsc, goff, lev_n, r0, c0, H, W, Hi, Wi, blurred):
 
     Parameters
     ----------
-    gstat, gsc, goff : arrays
-        :func:`peel_fit`'s group statuses, scalars and chord-end offsets.
-    lev_n : (n_done,) int64
-        Lines of each group's stripe profile.
+    gstat, gsc, goff, poff : arrays
+        :func:`peel_fit`'s group statuses, scalars, chord-end and profile offsets.
     r0, c0 : int
         The window's origin in the rolling frame (px).
     H, W : int
@@ -663,7 +589,7 @@ def disc_records(gstat, gsc, goff, lev_n, r0, c0, H, W, Hi, Wi, blurred):
             geom_q = 0.2
         sharp_lim = _pmax(3.0, 0.2 * r)
         sharp_q = 1.0 if edge_w <= sharp_lim else (sharp_lim / edge_w) * (sharp_lim / edge_w)
-        duty = Wd / P if math.isfinite(Wd) else n_on / lev_n[g]
+        duty = Wd / P if math.isfinite(Wd) else n_on / (poff[g + 1] - poff[g])
         if not math.isfinite(P):
             P = 0.0
         striped = n_edges >= 1 or n_bright >= 2
@@ -691,3 +617,104 @@ def disc_records(gstat, gsc, goff, lev_n, r0, c0, H, W, Hi, Wi, blurred):
         row[13], row[14], row[15], row[16] = plateau, P_se if P > 0 else np.inf, n_edges, 1.0 if striped else 0.0
         row[17], row[18], row[19] = rise + r0, edge_w, lev_min
     return out
+
+
+@njit(**JIT)
+def grey_window(img, roll_rows, r0, r1, c0, c1, Hi, Wi, thr, in_top, in_bottom, in_left, in_right, floor, max_bands,
+                edge_left, edge_right, d_max, walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap,
+                blurred, d_min):
+    """A window of an 8-bit grey frame through its levels and, when it has light enough, its first peel.
+
+    What :func:`vlp_sim.vlp.combine.window` and :func:`vlp_sim.vlp.disc.analyse_window`
+    did first for such a window, in one call: the contiguous copy of the window in the
+    rolling frame (transposed when the lines are image columns), :func:`window_levels`,
+    the noise floor of its border, the first peel (:func:`peel_fit` at half of its
+    peak above the background, at least 6 pixels), the records of its measured circles
+    (:func:`disc_records`) and, when those are all its discs (no ellipse to try, no
+    group refused), :func:`rest_bound` on the light left outside them.
+
+    Parameters
+    ----------
+    img : (H, W) uint8
+        The frame.
+    roll_rows : bool
+        Whether the readout lines are the image rows (else the window is transposed).
+    r0, r1, c0, c1 : int
+        The window in the rolling frame (px).
+    Hi, Wi : int
+        The rolling frame's size.
+    thr : float
+        Search threshold: a window whose peak is not above it is skipped.
+    in_top, in_bottom, in_left, in_right : bool
+        As for :func:`window_levels`.
+    floor : float
+        Least LED level above the background (image units), before the window's own
+        noise floor.
+    max_bands ... d_min
+        As for :func:`peel_fit` (``budget_left`` the work left).
+
+    Returns
+    -------
+    code : int
+        0: the peak is not above ``thr``; 1: not bright enough above the background for a
+        peel (``peak - bg <= max(floor, noise_floor)``); 2: the first peel was made.
+    roi, free : (h, w) uint8
+        The window and the peel's free mask (unset unless ``code`` is 2).
+    peak, bg, noise_floor : float
+        :func:`window_levels`' peak and median, and ``5 (p75 - p50) / 0.674``.
+    res : tuple
+        :func:`peel_fit`'s results (those of an empty 1 x 1 window unless ``code`` is 2).
+    recs : (n_done, 20) float64
+        :func:`disc_records` of its groups.
+    bound : float
+        :func:`rest_bound` of ``free`` outside the discs of ``recs`` (blanked as
+        :func:`vlp_sim.vlp.disc.analyse_window` blanks them: radius ``max(ext_r, ext_c) + 3``),
+        or nan when not all of the peel's discs are in ``recs`` or there is none.
+    """
+    h, w = r1 - r0, c1 - c0
+    if roll_rows:
+        roi = img[r0:r1, c0:c1].copy()   # (a whole-array copy: ~5 x faster than line by line)
+    else:
+        roi = np.empty((h, w), np.uint8)
+        for j in range(w):
+            src = img[c0 + j]
+            for i in range(h):
+                roi[i, j] = src[r0 + i]
+    peak, bg, p50, p75 = window_levels(roi, thr, in_top, in_bottom, in_left, in_right)
+    noise_floor = 5.0 * (p75 - p50) / 0.674
+    code = 0
+    free = np.empty((h, w), np.uint8)
+    d = np.zeros((1, 1), np.uint8)
+    if peak > thr:
+        code = 1
+        fl = noise_floor if noise_floor > floor else floor
+        if not peak - bg <= fl:
+            code = 2
+    if code == 2:
+        level = np.float32(bg + 0.5 * (peak - bg))
+        t = np.int16(min(max(np.floor(level), -1), 255))
+        res = peel_fit(roi, t, free, False, 6, max_bands, roi, bg, edge_left, edge_right, 0.5 * w, 0.5 * h, d_max,
+                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
+    else:
+        res = peel_fit(d, np.int16(255), d, False, 6, max_bands, d, bg, edge_left, edge_right, 0.5, 0.5, d_max,
+                       walk, max_groups, budget_left, ellipse_cost, disc_cost, max_dark_gap, blurred, d_min)
+    gstat, gsc, goff, poff = res[9], res[10], res[11], res[14]
+    recs = disc_records(gstat, gsc, goff, poff, r0, c0, h, w, Hi, Wi, blurred)
+    bound = np.nan
+    n = gstat.size
+    if code == 2 and res[0] == 3 and res[2] > 0 and not res[8]:
+        blank = np.empty((n, 3), np.int64)
+        nb = 0
+        only = True
+        for g in range(n):
+            if gstat[g] == 3:
+                only = False   # an ellipse to try: its disc is the caller's
+            elif gstat[g] == 2 and not math.isnan(recs[g, 0]):
+                rad = _pmax(recs[g, 3], recs[g, 2]) + 3
+                blank[nb, 0] = round((recs[g, 0] - c0) * 16)
+                blank[nb, 1] = round((recs[g, 1] - r0) * 16)
+                blank[nb, 2] = round(rad * 16)
+                nb += 1
+        if only and nb > 0:
+            bound = rest_bound(roi, free, blank[:nb])
+    return code, roi, free, peak, bg, noise_floor, res, recs, bound
