@@ -617,3 +617,22 @@ def test_realistic_render_every_effect():
                                                                o.center_px[1] - led["pixel"][1]) < 40 for led in cut), o
     assert len(cerr) >= 12
     assert np.median(cerr) < 0.2 and np.median(perr) < 0.003
+
+
+def test_observations_built_from_fields_are_dataclass_instances():
+    # detect_leds builds observations without the frozen dataclass's __init__
+    # (LedObservation._of): they must be equal, hashable, frozen and picklable as ones
+    # built by it, and a wrong set of fields is refused.
+    import dataclasses
+    import pickle
+    fields = dict(center_px=(1.5, 2.5), bbox=(0, 1, 2, 3), area_px=7.0, bright_stripes=2, duty_ratio=0.5,
+                  stripe_period_rows=12.0, confidence=0.9, touches_border=False, radius_px=1.5, rolling_axis="rows",
+                  period_std_rows=0.01, is_beacon=True, stripe_contrast=0.8, mean_bgr=(1.0, 2.0, 3.0), method="disc")
+    a, b = LedObservation(**fields), LedObservation._of(dict(fields))
+    assert a == b and hash(a) == hash(b) and repr(a) == repr(b)
+    assert dataclasses.astuple(a) == dataclasses.astuple(b)
+    assert pickle.loads(pickle.dumps(b)) == a
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        b.area_px = 1.0
+    with pytest.raises(VlpSimError, match="fields"):
+        LedObservation._of({k: v for k, v in fields.items() if k != "method"})

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vlp_sim.vlp import disc_kernels, frame_kernels, profile_kernels, stripes, window_kernels
+from vlp_sim.vlp import disc_kernels, frame_kernels, grey_window_kernels, profile_kernels, stripes, window_kernels
 from vlp_sim.vlp.candidates import Frame
 
 
@@ -386,7 +386,7 @@ def test_rest_bound_is_a_bound_on_the_blanked_maximum(seed):
             assert not (_surely_blanked((h, w), (cx, cy, r16)) & (one == 1)).any(), (h, w, cx, cy, r16)
         for roi in (rng.integers(0, 256, (h, w), dtype=np.uint8), rng.random((h, w)).astype(np.float32)):
             exact = float(cv2.minMaxLoc(roi, blanked)[1])
-            bound = window_kernels.rest_bound(roi, free, np.array(circles, np.int64))
+            bound = grey_window_kernels.rest_bound(roi, free, np.array(circles, np.int64))
             assert bound >= exact
     # Nothing near the discs brighter than elsewhere: the bound is the maximum itself.
     roi = np.full((60, 80), 7, np.uint8)
@@ -394,7 +394,7 @@ def test_rest_bound_is_a_bound_on_the_blanked_maximum(seed):
     roi[5, 70] = 30
     free = np.ones(roi.shape, np.uint8)
     circle = (40 * 16, 30 * 16, 16 * 16)
-    assert window_kernels.rest_bound(roi, free, np.array([circle], np.int64)) == 30.0
+    assert grey_window_kernels.rest_bound(roi, free, np.array([circle], np.int64)) == 30.0
     cv2.circle(free, circle[:2], circle[2], 0, thickness=-1, shift=4)
     assert float(cv2.minMaxLoc(roi, free)[1]) == 30.0
 
@@ -441,14 +441,14 @@ def test_grey_window_is_the_python_window_start(roll_rows):
             for g, r in zip(res, ref):
                 assert np.array_equal(np.asarray(g), np.asarray(r), equal_nan=True)
             gstat, gsc, goff, poff = ref[9], ref[10], ref[11], ref[14]
-            want = window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, *roi.shape, *shape_rf, disc._BLURRED)
+            want = grey_window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, *roi.shape, *shape_rf, disc._BLURRED)
             assert np.array_equal(recs, want, equal_nan=True)
             # The bound of the light left once the measured discs are blanked, as
             # analyse_window blanks them (when they are all the peel's discs).
             circles = [(int(round((v[0] - c0) * 16)), int(round((v[1] - r0) * 16)), int(round((max(v[3], v[2]) + 3) * 16)))
                        for v, st in zip(want.tolist(), gstat.tolist()) if st == 2]
             if circles and 3 not in gstat.tolist() and not ref[8]:
-                assert bound == window_kernels.rest_bound(roi, ref_free, np.array(circles, np.int64))
+                assert bound == grey_window_kernels.rest_bound(roi, ref_free, np.array(circles, np.int64))
                 n_bound[0] += 1
             else:
                 assert math.isnan(bound)
@@ -528,7 +528,7 @@ def test_disc_records_are_the_python_records():
         res = disc._peel(img, img, bg, bg + 0.5 * (peak - bg), free, False, (c0 > 0, c0 + w < img_shape[1]),
                          (0.5 * w, 0.5 * h), 10.0, 2500.0, None, 6)
         gstat, gsc, goff, xs, ys, poff, vr, nv, lev = res[9:]
-        recs = window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, h, w, img_shape[0],
+        recs = grey_window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, h, w, img_shape[0],
                                            img_shape[1], disc._BLURRED).tolist()
         for g in range(gstat.size):
             if gstat[g] != 2:

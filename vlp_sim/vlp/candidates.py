@@ -44,7 +44,8 @@ from ..errors import VlpSimError
 from . import frame_kernels
 from .envelope import MAX_ASPECT, axis_gradients, axis_variation
 
-__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large", "MAX_BLOBS"]
+__all__ = ["Frame", "find_blobs", "vote_axis", "reduction_factor", "split_large", "noise_threshold",
+           "reduced_threshold", "MAX_BLOBS", "VOTE_BLOBS"]
 
 #: A vote needs the stripe direction to dominate by this factor; else "rows".
 AXIS_MARGIN = 1.3
@@ -183,6 +184,66 @@ def reduction_factor(H: int, W: int, d_min: float) -> int:
     while s < 16 and H * W / (4 * s * s) >= 40_000 and d / (2 * s) >= 1.25:
         s *= 2
     return s
+
+
+def noise_threshold(frame: "Frame", peak: float):
+    """Background level, noise sigma, candidate threshold and least LED level (image units)
+    from a sparse grey sample of ``frame`` (:meth:`Frame.sample`) and the reduced frame's
+    ``peak``."""
+    full = frame.full
+    if frame.img.ndim == 2 and frame.img.dtype == np.uint8:
+        # The same order statistics, from a histogram (8-bit values).
+        p5, p30, p50, p75, p90 = frame_kernels.sample_levels(frame.img, frame.sample_step()).tolist()
+    else:
+        s = frame.sample().ravel()
+        n = s.size
+        k5, k30, k50, k75, k90 = (int(q * (n - 1)) for q in (0.05, 0.30, 0.50, 0.75, 0.90))
+        part = np.partition(s, (k5, k30, k50, k75, k90))
+        p5, p30, p50, p75, p90 = (float(part[k]) for k in (k5, k30, k50, k75, k90))
+    # A low percentile, not the median: a large LED may cover most of a small frame.
+    bg = p30
+    sigma = (p30 - p5) / 1.12
+    # An ISP's output (black level clipped, a tone curve steep in the shadows) hides
+    # the lower half of the noise and stretches the upper into a long tail: the
+    # spreads above the median, as a Gaussian's, count too, but never more than
+    # puts the threshold at a third of the frame's peak (LEDs covering a tenth of a
+    # small frame reach its upper percentiles).
+    upper = max((p75 - p50) / 0.674, (p90 - p50) / 1.2816)
+    sigma = max(sigma, min(upper, (peak - bg) / 24.0))
+    floor = 0.04 * full
+    return bg, sigma, bg + max(8.0 * sigma, floor), floor
+
+
+def reduced_threshold(R: np.ndarray, peak: float) -> float:
+    """Least search threshold on the reduced copy ``R`` (image units; ``peak``: its maximum): its darkest
+    tenth, ``p10``, plus 7 of its own noise sigmas, at most a third of the way to its
+    peak. The sigma is that of neighbour differences along its lines (1.4826 times
+    their median absolute value, over sqrt 2): smooth gradients, lit walls and the
+    LEDs themselves leave the median difference alone.
+
+    Noise clipped at black (a dark room at high gain: half the background pixels read
+    0) fools the full-resolution estimate: its low percentiles are 0, its upper spread
+    is capped by the peak, and the averaged background of the reduced copy sits well
+    above the full-resolution one. Thousands of noise blobs then pass the search and
+    the work cap drops the LEDs. The reduced copy's own statistics are those of what
+    is thresholded. A frame without such noise keeps its threshold (this floor lies
+    below it).
+    """
+    # ~2000 pixels on evenly spaced whole lines (differences need neighbours).
+    step = max(1, -(-R.shape[0] * R.shape[1] // 2048))
+    if R.dtype == np.uint8:
+        # The same order statistics, from histograms (8-bit values and differences).
+        p10, dmed = frame_kernels.reduced_levels(R, step)
+        sigma = 1.4826 * dmed / math.sqrt(2.0) if dmed >= 0 else 0.0
+        return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
+    rows = R[step // 2::step].astype(np.float32)
+    # (Sorting ~2000 float32 values is faster than np.partition, which slows down on
+    # the many equal values of a dark background.)
+    d = np.sort(np.abs(rows[:, 1:] - rows[:, :-1]).ravel())
+    lev = np.sort(rows.ravel())
+    p10 = float(lev[int(0.10 * (lev.size - 1))])
+    sigma = 1.4826 * float(d[d.size // 2]) / math.sqrt(2.0) if d.size else 0.0
+    return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
 
 
 def find_blobs(R: np.ndarray, thr: float, s: int, H: int, W: int, max_blobs: int = MAX_BLOBS,

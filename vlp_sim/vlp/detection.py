@@ -83,9 +83,9 @@ import cv2
 import numpy as np
 
 from ..errors import VlpSimError
-from . import combine, envelope, frame_kernels, search_kernels, stripes
-from .candidates import (AXIS_DECISIVE, AXIS_MARGIN, MAX_BLOBS, VOTE_BLOBS, Frame, find_blobs, reduction_factor,
-                         vote_axis)
+from . import combine, envelope, search_kernels, stripes
+from .candidates import (AXIS_DECISIVE, AXIS_MARGIN, MAX_BLOBS, VOTE_BLOBS, Frame, find_blobs, noise_threshold,
+                         reduced_threshold, reduction_factor, vote_axis)
 from .disc import MAX_DARK_GAP
 
 __all__ = ["LedObservation", "detect_leds", "compile_kernels", "work_limit", "WorkBudget", "DetectionCapWarning", "FEATURES_PAPER",
@@ -284,66 +284,6 @@ class LedObservation:
         raise VlpSimError(f"features: kind must be 'paper' or 'extended', got {kind!r}")
 
 
-def _noise_threshold(frame, peak):
-    """Background level, noise sigma, candidate threshold and least LED level (image units)
-    from a sparse grey sample of ``frame`` (:meth:`Frame.sample`) and the reduced frame's
-    ``peak``."""
-    full = frame.full
-    if frame.img.ndim == 2 and frame.img.dtype == np.uint8:
-        # The same order statistics, from a histogram (8-bit values).
-        p5, p30, p50, p75, p90 = frame_kernels.sample_levels(frame.img, frame.sample_step()).tolist()
-    else:
-        s = frame.sample().ravel()
-        n = s.size
-        k5, k30, k50, k75, k90 = (int(q * (n - 1)) for q in (0.05, 0.30, 0.50, 0.75, 0.90))
-        part = np.partition(s, (k5, k30, k50, k75, k90))
-        p5, p30, p50, p75, p90 = (float(part[k]) for k in (k5, k30, k50, k75, k90))
-    # A low percentile, not the median: a large LED may cover most of a small frame.
-    bg = p30
-    sigma = (p30 - p5) / 1.12
-    # An ISP's output (black level clipped, a tone curve steep in the shadows) hides
-    # the lower half of the noise and stretches the upper into a long tail: the
-    # spreads above the median, as a Gaussian's, count too, but never more than
-    # puts the threshold at a third of the frame's peak (LEDs covering a tenth of a
-    # small frame reach its upper percentiles).
-    upper = max((p75 - p50) / 0.674, (p90 - p50) / 1.2816)
-    sigma = max(sigma, min(upper, (peak - bg) / 24.0))
-    floor = 0.04 * full
-    return bg, sigma, bg + max(8.0 * sigma, floor), floor
-
-
-def _reduced_threshold(R, peak):
-    """Least search threshold on the reduced copy ``R`` (image units; ``peak``: its maximum): its darkest
-    tenth, ``p10``, plus 7 of its own noise sigmas, at most a third of the way to its
-    peak. The sigma is that of neighbour differences along its lines (1.4826 times
-    their median absolute value, over sqrt 2): smooth gradients, lit walls and the
-    LEDs themselves leave the median difference alone.
-
-    Noise clipped at black (a dark room at high gain: half the background pixels read
-    0) fools the full-resolution estimate: its low percentiles are 0, its upper spread
-    is capped by the peak, and the averaged background of the reduced copy sits well
-    above the full-resolution one. Thousands of noise blobs then pass the search and
-    the work cap drops the LEDs. The reduced copy's own statistics are those of what
-    is thresholded. A frame without such noise keeps its threshold (this floor lies
-    below it).
-    """
-    # ~2000 pixels on evenly spaced whole lines (differences need neighbours).
-    step = max(1, -(-R.shape[0] * R.shape[1] // 2048))
-    if R.dtype == np.uint8:
-        # The same order statistics, from histograms (8-bit values and differences).
-        p10, dmed = frame_kernels.reduced_levels(R, step)
-        sigma = 1.4826 * dmed / math.sqrt(2.0) if dmed >= 0 else 0.0
-        return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
-    rows = R[step // 2::step].astype(np.float32)
-    # (Sorting ~2000 float32 values is faster than np.partition, which slows down on
-    # the many equal values of a dark background.)
-    d = np.sort(np.abs(rows[:, 1:] - rows[:, :-1]).ravel())
-    lev = np.sort(rows.ravel())
-    p10 = float(lev[int(0.10 * (lev.size - 1))])
-    sigma = 1.4826 * float(d[d.size // 2]) / math.sqrt(2.0) if d.size else 0.0
-    return min(p10 + 7.0 * sigma, p10 + (peak - p10) / 3.0)
-
-
 # ------------------------------------------------------------------------- public
 
 
@@ -351,8 +291,10 @@ def compile_kernels() -> None:
     """Compile (or load from Numba's cache) every kernel the detector calls.
 
     :mod:`vlp_sim.vlp.disc_kernels`, :mod:`vlp_sim.vlp.profile_kernels`,
-    :mod:`vlp_sim.vlp.frame_kernels` and :mod:`vlp_sim.vlp.window_kernels` compile on
-    first use, once per install and argument type (~75 s on a 2-core machine); ``bootstrap.sh`` calls this so that no later command pays it. It runs
+    :mod:`vlp_sim.vlp.frame_kernels`, :mod:`vlp_sim.vlp.search_kernels`,
+    :mod:`vlp_sim.vlp.window_kernels` and :mod:`vlp_sim.vlp.grey_window_kernels` compile
+    on first use, once per install and argument type (~80 s on a 2-core machine);
+    ``bootstrap.sh`` calls this so that no later command pays it. It runs
     :func:`detect_leds` on small synthetic frames (a striped disc and a striped
     ellipse; 8-bit, 16-bit and float; both readout directions) and
     :func:`vlp_sim.vlp.stripes.measure_stripes` on a striped profile. (Numba's
@@ -557,7 +499,7 @@ def _search(frame, rolling_axis, d_min, max_gap, threshold, compiled=True):
             return (bg, sigma, thr, floor, n_blobs, n_kept, "rows" if rows else "columns",
                     [tuple(b) for b in boxes.tolist()])
     peak_r = float(cv2.minMaxLoc(R)[1])
-    bg, sigma, thr, floor = _noise_threshold(frame, peak_r)
+    bg, sigma, thr, floor = noise_threshold(frame, peak_r)
     if threshold is not None:
         thr = threshold
         floor = max(min(floor, 0.5 * (thr - bg)), 0.0)
@@ -566,7 +508,7 @@ def _search(frame, rolling_axis, d_min, max_gap, threshold, compiled=True):
     # level (and the noise by s): search the reduced copy at a lower threshold.
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
     if s > 1 and threshold is None:
-        thr_r = max(thr_r, _reduced_threshold(R, peak_r))
+        thr_r = max(thr_r, reduced_threshold(R, peak_r))
     counts = {}
     blobs = find_blobs(R, thr_r, s, H, W, MAX_BLOBS, counts)
     if not blobs:

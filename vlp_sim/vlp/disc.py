@@ -9,9 +9,11 @@ lies in a dark stripe; and measure the stripes on the on-fraction profile. A
 second, dimmer LED in the window is searched for after blanking the first.
 
 The per-pixel and per-line work is compiled (:mod:`vlp_sim.vlp.window_kernels`: one
-call per peel through bands, groups and each group's circle and stripes); this module
-keeps the decisions between peels, the ellipse of a tilted disc and the record of each
-disc.
+call per peel through bands, groups and each group's circle and stripes; for 8-bit grey
+frames :mod:`vlp_sim.vlp.grey_window_kernels` also makes a window's first peel, the
+records of its circles and a bound on the light left outside them, in one call); this
+module keeps the decisions between peels, the ellipse of a tilted disc and the record
+of each disc.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ import cv2
 import numpy as np
 
 from . import disc_kernels as kernels
-from . import frame_kernels, profile_kernels, window_kernels
+from . import frame_kernels, grey_window_kernels, profile_kernels, window_kernels
 
 __all__ = ["analyse_window", "grey_window", "merge_boxes", "MAX_DARK_GAP", "MAX_BANDS", "MAX_GROUPS", "DISC_COST", "ELLIPSE_COST"]
 
@@ -98,12 +100,12 @@ def _peel(roi, S, bg, level, free, use_free, edge_valid, origin, d_min, d_max, b
 def grey_window(img, roll_rows, box, shape_rf, thr, floor, d_min, d_max, budget):
     """A window (r0, r1, c0, c1, inside the rolling frame of shape ``shape_rf``) of an
     8-bit grey frame ``img``: its pixels, levels and first peel, in one call
-    (:func:`vlp_sim.vlp.window_kernels.grey_window`; ``thr``, ``floor``: the search
+    (:func:`vlp_sim.vlp.grey_window_kernels.grey_window`; ``thr``, ``floor``: the search
     threshold and least LED level, image units). Its ``free``, peel, records and bound
     go to :func:`analyse_window` as ``pre``."""
     r0, r1, c0, c1 = box
     inside = (r0 > 0, r1 < shape_rf[0], c0 > 0, c1 < shape_rf[1])
-    return window_kernels.grey_window(
+    return grey_window_kernels.grey_window(
         img, bool(roll_rows), int(r0), int(r1), int(c0), int(c1), int(shape_rf[0]), int(shape_rf[1]), float(thr),
         *inside, float(floor), MAX_BANDS,
         c0 > 0, c1 < shape_rf[1], float(d_max), _WALK, MAX_GROUPS, budget.left if budget is not None else math.inf,
@@ -117,11 +119,12 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
     None when it is no LED.
 
     (:func:`analyse_window` takes the records of status 2 from
-    :func:`vlp_sim.vlp.window_kernels.disc_records`, the same arithmetic compiled, which
-    tests/test_detection_kernels.py holds to this.) The kernel fitted the circle and,
-    unless an ellipse is to be tried (status 3), measured the stripes: a group's chord ends (their rim width: px, ~1.5 for a sharp
-    antialiased disc, ~2.5 sigma under Gaussian optical blur; a reflection or a lit wall
-    ramps over much of its radius), Kasa then Gauss-Newton. One thin band does not fix
+    :func:`vlp_sim.vlp.grey_window_kernels.disc_records`, the same arithmetic compiled,
+    which tests/test_detection_kernels.py holds to this.) The kernel fitted the circle
+    and, unless an ellipse is to be tried (status 3), measured the stripes: a group's
+    chord ends (their rim width: px, ~1.5 for a sharp antialiased disc, ~2.5 sigma under
+    Gaussian optical blur; a reflection or a lit wall ramps over much of its radius),
+    Kasa then Gauss-Newton. One thin band does not fix
     the curvature: its widest chord is taken as the diameter through its middle
     (``fitted`` False), and the confidence says so. Under optical blur along the rolling
     axis each line mixes with its neighbours, so lines on a stripe's ramp see the chords
@@ -222,7 +225,7 @@ def _disc(status, x, y, sc, prof, shape_w, S, bg, box, img_shape, d_min, d_max):
 
 
 def _record(v, bg, profile):
-    """:func:`_disc`'s record from a row of :func:`vlp_sim.vlp.window_kernels.disc_records` (a list)."""
+    """:func:`_disc`'s record from a row of :func:`vlp_sim.vlp.grey_window_kernels.disc_records` (a list)."""
     return {"c": v[0], "r_": v[1], "ext_c": v[2], "ext_r": v[3], "area": v[4], "stripes": int(v[5]), "duty": v[6],
             "period": v[7], "conf": v[8], "touch": v[9] != 0.0, "radius": v[10], "quality": v[11],
             "rim_quality": v[12], "level": v[13], "bg": float(bg), "period_se": v[14], "n_edges": int(v[15]),
@@ -260,7 +263,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
     clean = True    # every band so far is part of a disc: ``free`` is what no disc explains
     # Discs found and not yet blanked in ``free`` (centre, radius: 1/16 px). They are
     # blanked only when the light outside them may be another LED: a bound on it
-    # (window_kernels.rest_bound) usually shows it is not.
+    # (grey_window_kernels.rest_bound) usually shows it is not.
     blank = []
     recs = bound = None
     if info is not None:
@@ -272,7 +275,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         else:
             if blank:
                 if it != 1 or bound is None or bound != bound:
-                    bound = window_kernels.rest_bound(roi, free, np.array(blank, np.int64))
+                    bound = grey_window_kernels.rest_bound(roi, free, np.array(blank, np.int64))
                 if bound - bg <= floor or (first is not None and bound - bg < _PEEL_FRACTION * first):
                     # The masked maximum is no more than the bound: the test below holds for it.
                     if info is not None and clean:
@@ -327,7 +330,7 @@ def analyse_window(roi, box, img_shape, floor, d_min, d_max, bg, S=None, peak=No
         # Circles with their stripes measured: their records in one call (the arithmetic
         # of _disc, compiled).
         if it > 0 or pre is None:
-            recs = (window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, H, W, img_shape[0], img_shape[1],
+            recs = (grey_window_kernels.disc_records(gstat, gsc, goff, poff, r0, c0, H, W, img_shape[0], img_shape[1],
                                                 _BLURRED) if 2 in stats else None)
         if recs is not None:
             recs = recs.tolist()

@@ -37,9 +37,22 @@ from numba import njit
 
 __all__ = ["halve_u8", "swar_ok", "native_threshold", "sample_levels", "reduced_levels", "axis_gradients", "external_blobs",
            "merge_bands", "merge_boxes", "kth", "find_root", "join_runs", "mask_words",
-           "word_runs"]
+           "word_runs", "pmax", "pmin", "streak_sides"]
 
 JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit(**JIT, inline="always")
+def pmax(a, b):
+    """Python's ``max(a, b)`` in compiled code: ``a`` unless ``b > a`` (so that NaN and
+    the sign of a zero come out as in the Python it replaces)."""
+    return b if b > a else a
+
+
+@njit(**JIT, inline="always")
+def pmin(a, b):
+    """Python's ``min(a, b)``: ``a`` unless ``b < a``."""
+    return b if b < a else a
 
 
 def swar_ok(a: np.ndarray, n: int) -> bool:

@@ -4,7 +4,7 @@ On the rig's frame the search (noise statistics, thresholds, candidate regions, 
 readout vote, the windows and their order) was a dozen kernel calls joined by Python:
 ~0.1 ms, most of it the Python between them. :func:`search_u8` makes the same steps,
 in the same order and with the same float arithmetic, in one call; it gives the values
-of :func:`vlp_sim.vlp.detection._noise_threshold`, ``_reduced_threshold``,
+of :func:`vlp_sim.vlp.candidates.noise_threshold`, ``reduced_threshold``,
 :func:`vlp_sim.vlp.candidates.find_blobs`, :func:`vlp_sim.vlp.candidates.vote_axis`,
 :func:`vlp_sim.vlp.combine.windows` and the brightest-first order of
 :func:`vlp_sim.vlp.detection.detect_leds` bit for bit (tests/test_detection_kernels.py).
@@ -14,7 +14,8 @@ large enough to be split into its cores) it says so, and the caller runs the Pyt
 steps instead: texture and hostile frames, whose cost is elsewhere.
 
 Python's ``max(a, b)`` returns ``a`` unless ``b > a`` (and ``min`` unless ``b < a``);
-:func:`_pmax` and :func:`_pmin` keep that, so that even the sign of a zero is the same.
+:func:`vlp_sim.vlp.frame_kernels.pmax` and ``pmin`` keep that, so that even the sign of
+a zero is the same.
 """
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ import numpy as np
 from numba import njit
 
 from .frame_kernels import JIT, axis_gradients, external_blobs, merge_bands, merge_boxes, reduced_levels, sample_levels
+from .frame_kernels import pmax as _pmax
+from .frame_kernels import pmin as _pmin
 
 __all__ = ["search_u8", "SEARCH_OK", "SEARCH_NO_BLOBS", "SEARCH_IN_PYTHON"]
 
@@ -33,16 +36,6 @@ SEARCH_OK = 0
 SEARCH_NO_BLOBS = 1
 #: A step the kernel does not take (see the module docstring): run the Python search.
 SEARCH_IN_PYTHON = 2
-
-
-@njit(**JIT, inline="always")
-def _pmax(a, b):
-    return b if b > a else a
-
-
-@njit(**JIT, inline="always")
-def _pmin(a, b):
-    return b if b < a else a
 
 
 @njit(**JIT)
@@ -114,7 +107,7 @@ def search_u8(img, R, s, axis_mode, max_blobs, max_gap, vote_k, axis_margin, axi
         for j in range(R.shape[1]):
             pk8 = max(pk8, row[j])
     peak_r = float(pk8)
-    # detection._noise_threshold
+    # candidates.noise_threshold
     step = max(1, int(math.sqrt(H * W / 2000.0)))
     lv = sample_levels(img, step)
     p5, p30, p50, p75, p90 = lv[0], lv[1], lv[2], lv[3], lv[4]
@@ -127,7 +120,7 @@ def search_u8(img, R, s, axis_mode, max_blobs, max_gap, vote_k, axis_margin, axi
     floor = _pmax(floor, 4.0 * sigma)
     thr_r = thr if s == 1 else bg + 0.4 * (thr - bg)
     if s > 1:
-        # detection._reduced_threshold
+        # candidates.reduced_threshold
         rstep = max(1, -(-R.shape[0] * R.shape[1] // 2048))
         p10, dmed = reduced_levels(R, rstep)
         sig_r = 1.4826 * dmed / math.sqrt(2.0) if dmed >= 0 else 0.0
