@@ -133,7 +133,7 @@ def rest_bound(roi, free, circles):
                         p -= 1
                     lo[y, p], hi[y, p] = a, b
                     n += 1
-        lo[y, n] = W
+        lo[y, n] = hi[y, n] = W   # the last span runs to the line's end
         ns[y] = n
     best = 0.0
     for y in range(H):
