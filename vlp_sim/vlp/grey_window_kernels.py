@@ -36,32 +36,26 @@ __all__ = ["grey_window", "disc_records", "rest_bound"]
 
 
 def _span_max(row, frow, x0, x1):
-    """The largest of 0 and the pixels ``row[x0:x1]`` where ``frow`` is 1."""
-    m = row[0] - row[0]
-    for j in range(x0, x1):
-        v = row[j] if frow[j] != 0 else row[0] - row[0]
-        m = max(m, v)
-    return m
-
-
-@njit(**JIT)
-def _span_max_bytes(row, frow, x0, x1):
-    # Masked with 0x00 / 0xFF, kept in bytes, on slices indexed from 0 (no wrap-around
-    # test per pixel): the loop vectorises, ~10 x faster.
-    seg = row[x0:x1]
-    fseg = frow[x0:x1]
-    m = np.uint8(0)
-    for j in range(seg.size):
-        v = np.uint8(seg[j] & np.uint8(-np.int8(fseg[j])))
-        m = m if m > v else v
-    return m
+    """The largest of 0 and the pixels ``row[x0:x1]`` where ``frow`` is 1 (compiled per
+    pixel type: :func:`_span_max_typed`)."""
+    seg, fseg = row[x0:x1], frow[x0:x1]
+    return max(0.0, max((float(v) for v, f in zip(seg, fseg) if f), default=0.0))
 
 
 @overload(_span_max, jit_options=JIT, inline="always")
 def _span_max_typed(row, frow, x0, x1):
+    # Loops over slices indexed from 0 (no wrap-around test per pixel), the maximum
+    # starting from a constant: they vectorise, ~10 x faster than by index.
     if isinstance(row.dtype, types.Integer) and row.dtype.bitwidth == 8:
         def bytes_(row, frow, x0, x1):
-            return _span_max_bytes(row, frow, x0, x1)
+            # Masked with 0x00 / 0xFF and kept in bytes.
+            seg = row[x0:x1]
+            fseg = frow[x0:x1]
+            m = np.uint8(0)
+            for j in range(seg.size):
+                v = np.uint8(seg[j] & np.uint8(-np.int8(fseg[j])))
+                m = m if m > v else v
+            return m
         return bytes_
 
     def other(row, frow, x0, x1):
